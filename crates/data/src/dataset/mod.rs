@@ -1,0 +1,34 @@
+//! Dataset format v1: a directory of JSON metadata, PNG frames and bit-packed occupancy shards.
+//! The format is specified in `docs/dataset-format.md`; this module writes, reads and validates
+//! it.
+//!
+//! ```text
+//! DIR/manifest.json                    format, version, grid, cameras, counts, splits (written last)
+//! DIR/episodes.jsonl                   one EpisodeRecord per line
+//! DIR/qa.jsonl                         one QaRecord per line
+//! DIR/frames/<key>/<step>_<camera>.png RGB frames
+//! DIR/occupancy/index.bin              per sample: shard, CRC-32, byte offset
+//! DIR/occupancy/shard-<k>.bin          bit-packed grids back to back
+//! ```
+
+mod error;
+mod manifest;
+mod reader;
+mod records;
+mod shard;
+mod validate;
+mod writer;
+
+pub use error::{DatasetError, Location};
+pub use manifest::{Counts, FORMAT_NAME, FORMAT_VERSION, Generator, Manifest, OccupancyFiles, SplitCounts};
+pub use reader::{Dataset, RecordReader};
+pub use records::{EpisodeRecord, QaKind, QaRecord, Record, RecordRules, StepRecord, TaskKind};
+pub use validate::validate;
+pub use writer::{DatasetSpec, DatasetWriter};
+
+/// File names inside a dataset directory.
+pub const MANIFEST_FILE: &str = "manifest.json";
+pub const EPISODES_FILE: &str = "episodes.jsonl";
+pub const QA_FILE: &str = "qa.jsonl";
+pub const FRAMES_DIR: &str = "frames";
+pub const OCCUPANCY_INDEX_FILE: &str = "occupancy/index.bin";

@@ -1,0 +1,117 @@
+//! `Trajectory`: `M` waypoints `(x, y, θ)` in the robot frame at the current step, each a
+//! displacement in metres and a heading change in radians (the paper's `T_t = {a_{t,m}}`).
+
+use serde::{Deserialize, Serialize};
+
+use crate::pose::{Pose2, wrap_angle};
+
+/// One waypoint of a trajectory, relative to the robot's pose at the current step.
+/// Serialised as `[x, y, theta]`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(from = "[f64; 3]", into = "[f64; 3]")]
+pub struct Waypoint {
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+}
+
+impl From<[f64; 3]> for Waypoint {
+    fn from([x, y, theta]: [f64; 3]) -> Self {
+        Self { x, y, theta }
+    }
+}
+
+impl From<Waypoint> for [f64; 3] {
+    fn from(w: Waypoint) -> Self {
+        [w.x, w.y, w.theta]
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrajectoryError {
+    #[error("the path is empty; expected at least one pose")]
+    EmptyPath,
+    #[error("path pose {index} is not finite: {pose:?}")]
+    NonFinite { index: usize, pose: Pose2 },
+    #[error("waypoint spacing must be a finite number > 0 m, got {0}")]
+    Spacing(f64),
+    #[error("a trajectory needs at least one waypoint")]
+    NoWaypoints,
+}
+
+/// `M` waypoints relative to a pose.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Trajectory {
+    pub waypoints: Vec<Waypoint>,
+}
+
+impl Trajectory {
+    /// Resamples a world-frame `path` at a fixed arc-length `spacing` (metres) and expresses the
+    /// result relative to `origin`.
+    ///
+    /// Waypoint `m` (1-based, `m = 1..=count`) lies at arc length `m · spacing` along the path
+    /// measured from `path[0]`; its position is interpolated linearly on the path's segments and
+    /// its heading along the shortest arc between the segment's end headings. A path shorter than
+    /// `count · spacing` is padded with its last pose: the robot stops there.
+    pub fn from_world_path(
+        origin: &Pose2,
+        path: &[Pose2],
+        spacing: f64,
+        count: usize,
+    ) -> Result<Self, TrajectoryError> {
+        if !(spacing.is_finite() && spacing > 0.0) {
+            return Err(TrajectoryError::Spacing(spacing));
+        }
+        if count == 0 {
+            return Err(TrajectoryError::NoWaypoints);
+        }
+        let Some(last) = path.last() else { return Err(TrajectoryError::EmptyPath) };
+        if let Some((index, pose)) = path.iter().enumerate().find(|(_, p)| !p.is_finite()) {
+            return Err(TrajectoryError::NonFinite { index, pose: *pose });
+        }
+        let mut waypoints = Vec::with_capacity(count);
+        let mut segment = 0; // path[segment] → path[segment + 1] holds the next target
+        let mut travelled = 0.0; // arc length at path[segment]
+        for m in 1..=count {
+            let target = m as f64 * spacing;
+            let mut world = *last;
+            while segment + 1 < path.len() {
+                let (a, b) = (&path[segment], &path[segment + 1]);
+                let length = a.distance(b);
+                if travelled + length >= target && length > 0.0 {
+                    let f = (target - travelled) / length;
+                    world = Pose2::new(
+                        a.x + f * (b.x - a.x),
+                        a.y + f * (b.y - a.y),
+                        a.yaw + f * wrap_angle(b.yaw - a.yaw),
+                    );
+                    break;
+                }
+                travelled += length;
+                segment += 1;
+            }
+            let relative = world.relative_to(origin);
+            waypoints.push(Waypoint { x: relative.x, y: relative.y, theta: relative.yaw });
+        }
+        Ok(Self { waypoints })
+    }
+
+    /// The waypoints as world-frame poses, given the pose they are relative to.
+    pub fn to_world(&self, origin: &Pose2) -> Vec<Pose2> {
+        self.waypoints.iter().map(|w| origin.compose(&Pose2::new(w.x, w.y, w.theta))).collect()
+    }
+
+    pub fn len(&self) -> usize {
+        self.waypoints.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.waypoints.is_empty()
+    }
+
+    /// Index of the first waypoint with a non-finite value, if any.
+    pub fn first_non_finite(&self) -> Option<usize> {
+        self.waypoints.iter().position(|w| !(w.x.is_finite() && w.y.is_finite() && w.theta.is_finite()))
+    }
+}
