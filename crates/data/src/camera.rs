@@ -58,7 +58,13 @@ pub struct CameraSpec {
 impl Default for CameraSpec {
     /// One forward camera, 128 × 128 pixels, 90° horizontal field of view, 0.5 m above the floor.
     fn default() -> Self {
-        Self::from_hfov("front", 128, 128, 90f64.to_radians(), CameraMount { z: 0.5, ..CameraMount::default() })
+        Self::from_hfov(
+            "front",
+            128,
+            128,
+            90f64.to_radians(),
+            CameraMount { z: 0.5, ..CameraMount::default() },
+        )
     }
 }
 
@@ -114,8 +120,13 @@ impl CameraSpec {
 
 impl Validate for CameraSpec {
     fn validate(&self) -> Result<(), Invalid> {
-        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
-            return Err(Invalid::new("name", format!("expected a non-empty [A-Za-z0-9_-] name, got {:?}", self.name)));
+        if self.name.is_empty()
+            || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            return Err(Invalid::new(
+                "name",
+                format!("expected a non-empty [A-Za-z0-9_-] name, got {:?}", self.name),
+            ));
         }
         for (key, side) in [("width", self.width), ("height", self.height)] {
             if side == 0 || side > MAX_IMAGE_SIDE {
@@ -127,7 +138,9 @@ impl Validate for CameraSpec {
         require_finite("cx", self.cx)?;
         require_finite("cy", self.cy)?;
         let m = &self.mount;
-        for (key, v) in [("x", m.x), ("y", m.y), ("z", m.z), ("yaw", m.yaw), ("pitch", m.pitch), ("roll", m.roll)] {
+        for (key, v) in
+            [("x", m.x), ("y", m.y), ("z", m.z), ("yaw", m.yaw), ("pitch", m.pitch), ("roll", m.roll)]
+        {
             require_finite(key, v).map_err(|e| e.within("mount"))?;
         }
         Ok(())
@@ -142,7 +155,10 @@ pub fn validate_cameras(cameras: &[CameraSpec]) -> Result<(), Invalid> {
     for (i, camera) in cameras.iter().enumerate() {
         camera.validate().map_err(|e| e.within(&format!("cameras[{i}]")))?;
         if cameras[..i].iter().any(|c| c.name == camera.name) {
-            return Err(Invalid::new(format!("cameras[{i}].name"), format!("duplicate camera name {:?}", camera.name)));
+            return Err(Invalid::new(
+                format!("cameras[{i}].name"),
+                format!("duplicate camera name {:?}", camera.name),
+            ));
         }
     }
     Ok(())

@@ -71,7 +71,11 @@ pub fn parse_toml<T: DeserializeOwned + Validate>(text: &str, origin: &Path) -> 
 
 /// Fails with `key` unless `value` is finite.
 pub fn require_finite(key: &str, value: f64) -> Result<(), Invalid> {
-    if value.is_finite() { Ok(()) } else { Err(Invalid::new(key, format!("expected a finite number, got {value}"))) }
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(Invalid::new(key, format!("expected a finite number, got {value}")))
+    }
 }
 
 /// Fails with `key` unless `value` is finite and strictly positive.

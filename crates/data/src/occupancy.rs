@@ -79,7 +79,11 @@ impl OccupancyGrid {
     pub fn from_dense(spec: GridSpec, dense: &[f32]) -> Result<Self, OccupancyError> {
         let expected = spec.voxel_count();
         if dense.len() != expected {
-            return Err(OccupancyError::DenseLength { shape: spec.shape_zxy(), expected, found: dense.len() });
+            return Err(OccupancyError::DenseLength {
+                shape: spec.shape_zxy(),
+                expected,
+                found: dense.len(),
+            });
         }
         let mut grid = Self::new(spec);
         for (index, &value) in dense.iter().enumerate() {
@@ -97,12 +101,14 @@ impl OccupancyGrid {
     pub fn write_dense(&self, out: &mut [f32]) -> Result<(), OccupancyError> {
         let expected = self.spec.voxel_count();
         if out.len() != expected {
-            return Err(OccupancyError::DenseLength { shape: self.spec.shape_zxy(), expected, found: out.len() });
+            return Err(OccupancyError::DenseLength {
+                shape: self.spec.shape_zxy(),
+                expected,
+                found: out.len(),
+            });
         }
         for (chunk, &byte) in out.chunks_mut(8).zip(&self.bits) {
-            for (bit, value) in chunk.iter_mut().enumerate() {
-                *value = f32::from((byte >> bit) & 1);
-            }
+            chunk.copy_from_slice(&BYTE_TO_DENSE[usize::from(byte)][..chunk.len()]);
         }
         Ok(())
     }
@@ -199,6 +205,21 @@ impl OccupancyGrid {
         self.top_down_image(scale).save_with_format(path, image::ImageFormat::Png)
     }
 }
+
+/// The eight 0.0 / 1.0 values of each packed byte, least significant bit first.
+static BYTE_TO_DENSE: [[f32; 8]; 256] = {
+    let mut table = [[0.0; 8]; 256];
+    let mut byte = 0;
+    while byte < 256 {
+        let mut bit = 0;
+        while bit < 8 {
+            table[byte][bit] = ((byte >> bit) & 1) as f32;
+            bit += 1;
+        }
+        byte += 1;
+    }
+    table
+};
 
 /// Colour for a height fraction `t` in [0, 1]: a blue → green → yellow ramp.
 fn height_colour(t: f64) -> Rgb<u8> {

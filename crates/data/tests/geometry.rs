@@ -3,16 +3,26 @@
 use std::f64::consts::PI;
 
 use data::config::Validate;
-use data::{AxisSpec, CameraMount, CameraSpec, GridSpec, OccupancyGrid, Pose2, Trajectory, Voxel, wrap_angle};
+use data::{
+    AxisSpec, CameraMount, CameraSpec, GridSpec, OccupancyGrid, Pose2, Trajectory, Voxel, wrap_angle,
+};
 use proptest::prelude::*;
 
 fn small_grid() -> GridSpec {
-    GridSpec { x: AxisSpec::new(-0.4, 0.8, 0.1), y: AxisSpec::new(-0.3, 0.3, 0.1), z: AxisSpec::new(0.0, 0.5, 0.1) }
+    GridSpec {
+        x: AxisSpec::new(-0.4, 0.8, 0.1),
+        y: AxisSpec::new(-0.3, 0.3, 0.1),
+        z: AxisSpec::new(0.0, 0.5, 0.1),
+    }
 }
 
 /// 3 × 3 × 3 = 27 voxels: the last packed byte has padding bits.
 fn odd_grid() -> GridSpec {
-    GridSpec { x: AxisSpec::new(0.0, 0.3, 0.1), y: AxisSpec::new(0.0, 0.3, 0.1), z: AxisSpec::new(0.0, 0.3, 0.1) }
+    GridSpec {
+        x: AxisSpec::new(0.0, 0.3, 0.1),
+        y: AxisSpec::new(0.0, 0.3, 0.1),
+        z: AxisSpec::new(0.0, 0.3, 0.1),
+    }
 }
 
 fn close(a: f64, b: f64) -> bool {
@@ -97,8 +107,8 @@ proptest! {
         let gb = OccupancyGrid::from_dense(spec, &dense_b).unwrap();
         prop_assert_eq!(ga.to_dense(), dense_a);
         prop_assert_eq!(ga.count(), a.iter().filter(|&&o| o).count() as u64);
-        for i in 0..27 {
-            prop_assert_eq!(ga.get(spec.voxel_at(i)), a[i]);
+        for (i, &occupied) in a.iter().enumerate() {
+            prop_assert_eq!(ga.get(spec.voxel_at(i)), occupied);
         }
         let inter = a.iter().zip(&b).filter(|(x, y)| **x && **y).count() as u64;
         let union = a.iter().zip(&b).filter(|(x, y)| **x || **y).count() as u64;
@@ -239,7 +249,11 @@ fn distance_to_path(path: &[Pose2], p: &Pose2) -> f64 {
             let (a, b) = (&w[0], &w[1]);
             let (dx, dy) = (b.x - a.x, b.y - a.y);
             let len2 = dx * dx + dy * dy;
-            let t = if len2 == 0.0 { 0.0 } else { (((p.x - a.x) * dx + (p.y - a.y) * dy) / len2).clamp(0.0, 1.0) };
+            let t = if len2 == 0.0 {
+                0.0
+            } else {
+                (((p.x - a.x) * dx + (p.y - a.y) * dy) / len2).clamp(0.0, 1.0)
+            };
             (a.x + t * dx - p.x).hypot(a.y + t * dy - p.y)
         })
         .fold(f64::INFINITY, f64::min)
@@ -351,8 +365,7 @@ fn forward_camera_sees_left_on_the_left_and_up_at_the_top() {
 
 #[test]
 fn camera_validation_names_the_key() {
-    let mut camera = CameraSpec::default();
-    camera.fx = 0.0;
+    let camera = CameraSpec { fx: 0.0, ..CameraSpec::default() };
     assert_eq!(camera.validate().unwrap_err().key, "fx");
     let mut camera = CameraSpec::default();
     camera.mount.pitch = f64::INFINITY;

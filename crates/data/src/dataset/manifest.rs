@@ -122,13 +122,20 @@ impl Validate for Manifest {
             steps: a.steps + s.steps,
             qa: a.qa + s.qa,
         });
-        let totals = SplitCounts { episodes: self.counts.episodes, steps: self.counts.steps, qa: self.counts.qa };
+        let totals =
+            SplitCounts { episodes: self.counts.episodes, steps: self.counts.steps, qa: self.counts.qa };
         if sums != totals {
-            return Err(Invalid::new("splits", format!("split counts add up to {sums:?}, counts say {totals:?}")));
+            return Err(Invalid::new(
+                "splits",
+                format!("split counts add up to {sums:?}, counts say {totals:?}"),
+            ));
         }
         for path in std::iter::once(&self.occupancy.index).chain(&self.occupancy.shards) {
             if !super::records::is_relative_inside(path) {
-                return Err(Invalid::new("occupancy", format!("{path:?} is not a relative path inside the dataset")));
+                return Err(Invalid::new(
+                    "occupancy",
+                    format!("{path:?} is not a relative path inside the dataset"),
+                ));
             }
         }
         Ok(())

@@ -148,10 +148,10 @@ impl<T: Record> RecordReader<T> {
     }
 }
 
-impl<T: Record> Iterator for RecordReader<T> {
-    type Item = Result<T, DatasetError>;
-
-    fn next(&mut self) -> Option<Self::Item> {
+impl<T: Record> RecordReader<T> {
+    /// The next record that parsed, with its problems (empty when valid); `Err` for a line that
+    /// does not parse or cannot be read.
+    pub(crate) fn next_with_problems(&mut self) -> Option<Result<(T, Vec<String>), DatasetError>> {
         if self.failed {
             return None;
         }
@@ -160,28 +160,38 @@ impl<T: Record> Iterator for RecordReader<T> {
                 Ok(text) => text,
                 Err(source) => {
                     self.failed = true;
-                    return Some(Err(DatasetError::Io {
-                        path: self.path.clone(),
-                        at: Location::Line(self.line + 1),
-                        source,
-                    }));
+                    let at = Location::Line(self.line + 1);
+                    return Some(Err(DatasetError::Io { path: self.path.clone(), at, source }));
                 }
             };
             self.line += 1;
             if text.trim().is_empty() {
                 continue;
             }
-            let at = Location::Line(self.line);
-            let record: T = match serde_json::from_str(&text) {
-                Ok(record) => record,
-                Err(e) => return Some(Err(DatasetError::invalid(&self.path, at, format!("malformed record: {e}")))),
-            };
-            let problems = record.problems(&self.rules);
-            return Some(if problems.is_empty() {
-                Ok(record)
-            } else {
-                Err(DatasetError::invalid(&self.path, at, problems.join("; ")))
+            return Some(match serde_json::from_str::<T>(&text) {
+                Ok(record) => {
+                    let problems = record.problems(&self.rules);
+                    Ok((record, problems))
+                }
+                Err(e) => Err(self.error(format!("malformed record: {e}"))),
             });
         }
+    }
+
+    /// An error at the line read last.
+    pub(crate) fn error(&self, message: String) -> DatasetError {
+        DatasetError::invalid(&self.path, Location::Line(self.line), message)
+    }
+}
+
+impl<T: Record> Iterator for RecordReader<T> {
+    type Item = Result<T, DatasetError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        Some(match self.next_with_problems()? {
+            Ok((record, problems)) if problems.is_empty() => Ok(record),
+            Ok((_, problems)) => Err(self.error(problems.join("; "))),
+            Err(e) => Err(e),
+        })
     }
 }

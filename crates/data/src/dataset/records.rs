@@ -137,7 +137,14 @@ fn check_frame(ctx: &RecordRules, what: &str, frame: &str, problems: &mut Vec<St
     }
 }
 
-fn check_ids(id_key: &str, id: &str, scene_id: &str, split: &str, ctx: &RecordRules, problems: &mut Vec<String>) {
+fn check_ids(
+    id_key: &str,
+    id: &str,
+    scene_id: &str,
+    split: &str,
+    ctx: &RecordRules,
+    problems: &mut Vec<String>,
+) {
     if !is_safe_name(id) {
         problems.push(format!("`{id_key}` {id:?} is not [A-Za-z0-9_-.]"));
     }
@@ -172,7 +179,11 @@ impl EpisodeRecord {
                 problems.push(format!("{what}: pose {:?} is not finite", step.pose));
             }
             if step.frames.len() != ctx.cameras {
-                problems.push(format!("{what}: {} frames, expected one per camera ({})", step.frames.len(), ctx.cameras));
+                problems.push(format!(
+                    "{what}: {} frames, expected one per camera ({})",
+                    step.frames.len(),
+                    ctx.cameras
+                ));
             }
             for frame in &step.frames {
                 check_frame(ctx, &what, frame, &mut problems);

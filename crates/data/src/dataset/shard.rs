@@ -45,7 +45,11 @@ impl IndexEntry {
 
     fn from_bytes(b: &[u8; 16]) -> Self {
         let u32_at = |i: usize| u32::from_le_bytes(b[i..i + 4].try_into().expect("4 bytes"));
-        Self { shard: u32_at(0), crc: u32_at(4), offset: u64::from_le_bytes(b[8..].try_into().expect("8 bytes")) }
+        Self {
+            shard: u32_at(0),
+            crc: u32_at(4),
+            offset: u64::from_le_bytes(b[8..].try_into().expect("8 bytes")),
+        }
     }
 }
 
@@ -104,7 +108,8 @@ impl ShardSetWriter {
         let index_path = root.join(super::OCCUPANCY_INDEX_FILE);
         let dir = index_path.parent().expect("index path has a parent");
         std::fs::create_dir_all(dir).map_err(|e| DatasetError::io(dir, e))?;
-        let mut index = BufWriter::new(File::create(&index_path).map_err(|e| DatasetError::io(&index_path, e))?);
+        let mut index =
+            BufWriter::new(File::create(&index_path).map_err(|e| DatasetError::io(&index_path, e))?);
         index.write_all(&index_header(0)).map_err(|e| DatasetError::io(&index_path, e))?;
         Ok(Self {
             root: root.to_owned(),
@@ -196,7 +201,11 @@ pub(crate) struct OccupancyStore {
 fn read_header(file: &mut File, path: &Path, magic: &[u8; 8]) -> Result<[u32; 3], DatasetError> {
     let mut h = [0u8; HEADER_BYTES as usize];
     file.read_exact(&mut h).map_err(|e| {
-        DatasetError::invalid(path, Location::File, format!("cannot read the {HEADER_BYTES}-byte header: {e}"))
+        DatasetError::invalid(
+            path,
+            Location::File,
+            format!("cannot read the {HEADER_BYTES}-byte header: {e}"),
+        )
     })?;
     if &h[..8] != magic {
         return Err(DatasetError::invalid(path, Location::File, format!("bad magic; expected {magic:?}")));
@@ -262,7 +271,9 @@ impl OccupancyStore {
                     return Err(DatasetError::invalid(
                         &path,
                         Location::File,
-                        format!("grid [Z, X, Y] = {shape:?} does not match the manifest's {expected_shape:?}"),
+                        format!(
+                            "grid [Z, X, Y] = {shape:?} does not match the manifest's {expected_shape:?}"
+                        ),
                     ));
                 }
                 Ok((file, len))
@@ -306,7 +317,11 @@ impl OccupancyStore {
         let mut buf = [0u8; ENTRY_BYTES as usize];
         for sample in 0..self.count {
             if let Err(e) = reader.read_exact(&mut buf) {
-                report(DatasetError::Io { path: self.index_path.clone(), at: Location::Sample(sample), source: e });
+                report(DatasetError::Io {
+                    path: self.index_path.clone(),
+                    at: Location::Sample(sample),
+                    source: e,
+                });
                 return;
             }
             if let Err(e) = self.check_entry(sample, IndexEntry::from_bytes(&buf), bytes)

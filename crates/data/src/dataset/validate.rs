@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use super::error::{DatasetError, Location};
 use super::manifest::{Counts, Manifest, SplitCounts};
 use super::reader::RecordReader;
-use super::records::{EpisodeRecord, QaRecord, Record, RecordRules};
+use super::records::{EpisodeRecord, QaRecord, Record, RecordRules, is_relative_inside};
 use super::shard::OccupancyStore;
 use super::{EPISODES_FILE, FRAMES_DIR, MANIFEST_FILE, QA_FILE};
 
@@ -37,7 +37,11 @@ pub fn validate(root: &Path) -> Vec<DatasetError> {
     });
     check_records::<QaRecord>(root, &rules, QA_FILE, &mut problems, |qa, at, problems| {
         if !ids.insert(qa.qa_id.clone()) {
-            problems.push(DatasetError::invalid(root.join(QA_FILE), at, format!("duplicate qa_id {:?}", qa.qa_id)));
+            problems.push(DatasetError::invalid(
+                root.join(QA_FILE),
+                at,
+                format!("duplicate qa_id {:?}", qa.qa_id),
+            ));
         }
         tally.add(&qa.split, 0, 0, 1);
     });
@@ -68,7 +72,7 @@ fn check_occupancy(root: &Path, manifest: &Manifest) -> Vec<DatasetError> {
     problems
 }
 
-/// Streams one records file; `inspect` sees each valid record with its line.
+/// Streams one records file; `inspect` sees each record that parsed, valid or not, with its line.
 fn check_records<T: Record>(
     root: &Path,
     rules: &RecordRules,
@@ -80,16 +84,26 @@ fn check_records<T: Record>(
         Ok(reader) => reader,
         Err(e) => return problems.push(e),
     };
-    while let Some(record) = reader.next() {
+    while let Some(record) = reader.next_with_problems() {
         match record {
-            Ok(record) => inspect(&record, Location::Line(reader.line()), problems),
+            Ok((record, record_problems)) => {
+                if !record_problems.is_empty() {
+                    problems.push(reader.error(record_problems.join("; ")));
+                }
+                inspect(&record, Location::Line(reader.line()), problems);
+            }
             Err(e) => problems.push(e),
         }
     }
 }
 
-/// Each step's frame `i` must decode as an image of camera `i`'s size.
-fn check_frame_sizes(root: &Path, manifest: &Manifest, episode: &EpisodeRecord, at: Location) -> Vec<DatasetError> {
+/// Each step's frame `i`, where it exists, must decode as an image of camera `i`'s size.
+fn check_frame_sizes(
+    root: &Path,
+    manifest: &Manifest,
+    episode: &EpisodeRecord,
+    at: Location,
+) -> Vec<DatasetError> {
     let frames: Vec<(usize, usize, &String)> = episode
         .steps
         .iter()
@@ -100,7 +114,11 @@ fn check_frame_sizes(root: &Path, manifest: &Manifest, episode: &EpisodeRecord, 
         .par_iter()
         .filter_map(|&(step, camera, frame)| {
             let spec = manifest.cameras.get(camera)?;
-            let message = match image::image_dimensions(root.join(frame)) {
+            let path = root.join(frame);
+            if !is_relative_inside(frame) || !path.is_file() {
+                return None; // reported by the record's own checks
+            }
+            let message = match image::image_dimensions(&path) {
                 Ok(size) if size == (spec.width, spec.height) => return None,
                 Ok(size) => format!("is {size:?}; camera {:?} is {}x{}", spec.name, spec.width, spec.height),
                 Err(e) => format!("cannot be read as an image: {e}"),

@@ -102,7 +102,8 @@ impl DatasetWriter {
         if target.exists() {
             return Err(invalid("already exists; remove it or write elsewhere".into()));
         }
-        let name = target.file_name().and_then(|n| n.to_str()).ok_or_else(|| invalid("has no file name".into()))?;
+        let name =
+            target.file_name().and_then(|n| n.to_str()).ok_or_else(|| invalid("has no file name".into()))?;
         let parent = match target.parent() {
             Some(p) if !p.as_os_str().is_empty() => p.to_owned(),
             _ => PathBuf::from("."),
@@ -145,13 +146,22 @@ impl DatasetWriter {
 
     /// Writes one RGB frame as PNG and returns its path relative to the dataset, for a record's
     /// `frames`. The image must have the camera's size.
-    pub fn write_frame(&self, key: &str, step: usize, camera: usize, image: &RgbImage) -> Result<String, DatasetError> {
+    pub fn write_frame(
+        &self,
+        key: &str,
+        step: usize,
+        camera: usize,
+        image: &RgbImage,
+    ) -> Result<String, DatasetError> {
         let invalid = |message: String| DatasetError::invalid(&self.target, Location::File, message);
         if !is_safe_name(key) {
             return Err(invalid(format!("frame key {key:?} is not [A-Za-z0-9_-.]")));
         }
         let Some(spec) = self.spec.cameras.get(camera) else {
-            return Err(invalid(format!("camera {camera} does not exist ({} cameras)", self.spec.cameras.len())));
+            return Err(invalid(format!(
+                "camera {camera} does not exist ({} cameras)",
+                self.spec.cameras.len()
+            )));
         };
         let relative = self.frame_path(key, step, camera);
         if image.dimensions() != (spec.width, spec.height) {
@@ -167,7 +177,8 @@ impl DatasetWriter {
         let dir = path.parent().expect("frame path has a parent");
         std::fs::create_dir_all(dir).map_err(|e| DatasetError::io(self.target.join(&relative), e))?;
         let file = File::create(&path).map_err(|e| DatasetError::io(self.target.join(&relative), e))?;
-        let encoder = PngEncoder::new_with_quality(BufWriter::new(file), CompressionType::Fast, FilterType::Adaptive);
+        let encoder =
+            PngEncoder::new_with_quality(BufWriter::new(file), CompressionType::Fast, FilterType::Adaptive);
         image
             .write_with_encoder(encoder)
             .map_err(|e| invalid(format!("{relative}: cannot encode PNG: {e}")))?;
@@ -252,7 +263,11 @@ impl DatasetWriter {
         file.write_all(text.as_bytes()).and_then(|()| file.write_all(b"\n")).map_err(io)?;
         file.sync_all().map_err(io)?;
         if self.target.exists() {
-            return Err(DatasetError::invalid(&self.target, Location::File, "appeared while writing; not replaced"));
+            return Err(DatasetError::invalid(
+                &self.target,
+                Location::File,
+                "appeared while writing; not replaced",
+            ));
         }
         std::fs::rename(&self.staging, &self.target).map_err(|e| DatasetError::io(&self.target, e))?;
         Ok(manifest)
