@@ -9,7 +9,9 @@ pub mod config;
 pub mod dataset;
 pub mod grid;
 pub mod occupancy;
+pub mod planner;
 pub mod pose;
+pub mod rng;
 pub mod trajectory;
 
 pub use camera::{CameraMount, CameraSpec};

@@ -1,0 +1,32 @@
+//! The A*+VO fusion planner of the paper's appendix ("Trajectory Generation for Point Goal
+//! Navigation"): the traversability map from height slices, the exact distance field `D`, a
+//! roadmap with the clearance-penalised A* cost, the three-state known map accumulated by ray
+//! casting over the robot's receptive field, the farthest line-of-sight local goal, and the
+//! truncated velocity-obstacle controller with its soft objective `J(u)`.
+//!
+//! Where the paper and geometry disagree the geometry wins, and it is said here: the paper
+//! writes `p_rel = p^c − p^o` and calls `p_relᵀ v_rel > 0` closing; with that definition a
+//! positive product means the corner moves away. The controller uses the closing condition
+//! `(p^o − p^c)ᵀ v_rel > 0`, which is what the text means.
+
+mod astar;
+mod config;
+mod crowd;
+mod distance;
+mod episode;
+mod footprint;
+mod known;
+mod map2;
+mod roadmap;
+mod vo;
+
+pub use astar::{AStar, GraphPath};
+pub use config::{ControllerConfig, Drive, EpisodeConfig, KnownMapConfig, PlannerConfig, RoadmapConfig, RobotConfig};
+pub use crowd::{Crowd, MovingDisc, Walker, Walkers};
+pub use distance::{CappedDistance, clearance, dt1d, edt};
+pub use episode::{GuidePath, Knowledge, Outcome, PlannedEpisode, PlannerMap, Profile};
+pub use footprint::Footprint;
+pub use known::{Cell, KnownMap, ReceptiveField};
+pub use map2::{Map2, traversability};
+pub use roadmap::{Edge, EdgeRules, Roadmap, segment_min_distance};
+pub use vo::{Command, Controller, Decision, Desired, Situation, in_truncated_vo, integrate, point_velocity};

@@ -1,0 +1,204 @@
+//! The roadmap `G = (V, E)`: nodes on a jittered grid, edges between nearby nodes, and A* over it
+//! with the paper's clearance-penalised edge cost
+//! `w(e) = ‖p_i − p_j‖ + λ · max(0, d_pref − d_min(e))`.
+//!
+//! Nodes cover the whole map; which edges exist is decided by a distance field at planning time:
+//! an edge is usable when the distance field along its segment stays at or above the edge
+//! clearance. With the known map's field (unknown = free) this is the paper's roadmap filtered by
+//! `M_known`; with the true map's field it is the privileged planner.
+
+use super::astar::{AStar, GraphPath};
+use super::map2::Map2;
+use crate::rng::Rng;
+
+/// An undirected roadmap edge.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Edge {
+    pub a: usize,
+    pub b: usize,
+    pub length: f64,
+}
+
+/// What the roadmap needs to know to plan.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EdgeRules {
+    /// Minimum distance-field value along a usable edge, metres.
+    pub clearance: f64,
+    /// `λ`: cost per metre of clearance below `d_pref`.
+    pub penalty: f64,
+    /// `d_pref`: preferred clearance, metres.
+    pub preferred: f64,
+    /// Links from the start and to the goal reach nodes up to this far, metres.
+    pub link_radius: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct Roadmap {
+    pub nodes: Vec<[f64; 2]>,
+    pub edges: Vec<Edge>,
+    /// Edge indices at each node.
+    pub adjacency: Vec<Vec<usize>>,
+    /// `d_min(e)` per edge under the field last given to [`Roadmap::update_clearance`].
+    pub edge_min_distance: Vec<f64>,
+    /// Spacing of distance samples along segments, metres.
+    sample_step: f64,
+    astar: AStar,
+}
+
+/// Minimum of `distance` sampled along `a → b` every `step` metres, endpoints included; 0 when a
+/// sample leaves the map.
+pub fn segment_min_distance(distance: &Map2<f64>, a: [f64; 2], b: [f64; 2], step: f64) -> f64 {
+    let length = (b[0] - a[0]).hypot(b[1] - a[1]);
+    let n = (length / step).ceil().max(1.0) as usize;
+    let mut min = f64::INFINITY;
+    for i in 0..=n {
+        let f = i as f64 / n as f64;
+        match distance.at([a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])]) {
+            Some(d) => min = min.min(d),
+            None => return 0.0,
+        }
+    }
+    min
+}
+
+impl Roadmap {
+    /// Nodes on a grid of `spacing` metres over `bounds` `[x0, y0, x1, y1]`, each jittered by up
+    /// to `jitter · spacing / 2` per axis; edges between every pair closer than `connect_radius`.
+    /// `sample_step` is the spacing of distance samples along edges.
+    pub fn sample(
+        bounds: [f64; 4],
+        spacing: f64,
+        jitter: f64,
+        connect_radius: f64,
+        sample_step: f64,
+        rng: &mut Rng,
+    ) -> Self {
+        let [x0, y0, x1, y1] = bounds;
+        let (nx, ny) = (((x1 - x0) / spacing).floor() as usize, ((y1 - y0) / spacing).floor() as usize);
+        let mut nodes = Vec::with_capacity(nx * ny);
+        for iy in 0..ny {
+            for ix in 0..nx {
+                let half = jitter * spacing / 2.0;
+                let x = x0 + (ix as f64 + 0.5) * spacing + rng.range(-half, half);
+                let y = y0 + (iy as f64 + 0.5) * spacing + rng.range(-half, half);
+                nodes.push([x, y]);
+            }
+        }
+        // Nodes sit in grid buckets of `spacing`, so neighbours are within `reach` buckets.
+        let reach = (connect_radius / spacing).ceil() as isize + 1;
+        let mut edges = Vec::new();
+        let mut adjacency = vec![Vec::new(); nodes.len()];
+        for a in 0..nodes.len() {
+            let (ax, ay) = ((a % nx) as isize, (a / nx) as isize);
+            for dy in -reach..=reach {
+                for dx in -reach..=reach {
+                    let (bx, by) = (ax + dx, ay + dy);
+                    if bx < 0 || by < 0 || bx >= nx as isize || by >= ny as isize {
+                        continue;
+                    }
+                    let b = by as usize * nx + bx as usize;
+                    if b <= a {
+                        continue;
+                    }
+                    let length = (nodes[a][0] - nodes[b][0]).hypot(nodes[a][1] - nodes[b][1]);
+                    if length < connect_radius {
+                        adjacency[a].push(edges.len());
+                        adjacency[b].push(edges.len());
+                        edges.push(Edge { a, b, length });
+                    }
+                }
+            }
+        }
+        let edge_min_distance = vec![f64::INFINITY; edges.len()];
+        Self { nodes, edges, adjacency, edge_min_distance, sample_step, astar: AStar::default() }
+    }
+
+    /// Recomputes `d_min(e)` from `distance` for the edges whose bounding box meets `region`
+    /// (`[x0, y0, x1, y1]` metres), or for all edges when `region` is `None`.
+    pub fn update_clearance(&mut self, distance: &Map2<f64>, region: Option<[f64; 4]>) {
+        for (e, edge) in self.edges.iter().enumerate() {
+            let (a, b) = (self.nodes[edge.a], self.nodes[edge.b]);
+            if let Some([x0, y0, x1, y1]) = region
+                && (a[0].max(b[0]) < x0 || a[0].min(b[0]) > x1 || a[1].max(b[1]) < y0 || a[1].min(b[1]) > y1)
+            {
+                continue;
+            }
+            self.edge_min_distance[e] = segment_min_distance(distance, a, b, self.sample_step);
+        }
+    }
+
+    /// The paper's edge cost for an edge of `length` with minimum clearance `d_min`.
+    pub fn edge_cost(length: f64, d_min: f64, rules: &EdgeRules) -> f64 {
+        length + rules.penalty * (rules.preferred - d_min).max(0.0)
+    }
+
+    /// A* from `start` to `goal` over the usable edges under the field last given to
+    /// `update_clearance`; `distance` is that field, used for the start and goal links. Returns
+    /// the waypoints (start and goal included) and the path cost.
+    pub fn plan(
+        &mut self,
+        start: [f64; 2],
+        goal: [f64; 2],
+        distance: &Map2<f64>,
+        rules: &EdgeRules,
+    ) -> Option<(Vec<[f64; 2]>, f64)> {
+        let n = self.nodes.len();
+        let (s, g) = (n, n + 1);
+        // Links may start or end closer to an obstacle than `clearance` when the start or goal
+        // itself is that close: the robot is already there.
+        let link = |p: [f64; 2], q: [f64; 2], end_distance: f64| {
+            let d = segment_min_distance(distance, p, q, self.sample_step);
+            let threshold = rules.clearance.min(end_distance * 0.99);
+            (d >= threshold).then(|| Self::edge_cost((p[0] - q[0]).hypot(p[1] - q[1]), d, rules))
+        };
+        let (d_start, d_goal) = (distance.at(start).unwrap_or(0.0), distance.at(goal).unwrap_or(0.0));
+        let near = |p: [f64; 2]| {
+            self.nodes
+                .iter()
+                .enumerate()
+                .filter(move |(_, q)| (q[0] - p[0]).hypot(q[1] - p[1]) < rules.link_radius)
+                .map(|(i, _)| i)
+        };
+        let start_links: Vec<(usize, f64)> =
+            near(start).filter_map(|i| link(start, self.nodes[i], d_start).map(|w| (i, w))).collect();
+        let mut goal_links = vec![f64::INFINITY; n];
+        for i in near(goal) {
+            if let Some(w) = link(self.nodes[i], goal, d_goal) {
+                goal_links[i] = w;
+            }
+        }
+        let direct = link(start, goal, d_start.min(d_goal));
+        let point = |i: usize| if i == s { start } else if i == g { goal } else { self.nodes[i] };
+        let (nodes, edges, adjacency, d_min) = (&self.nodes, &self.edges, &self.adjacency, &self.edge_min_distance);
+        let neighbours = |u: usize, visit: &mut dyn FnMut(usize, f64)| {
+            if u == s {
+                for &(i, w) in &start_links {
+                    visit(i, w);
+                }
+                if let Some(w) = direct {
+                    visit(g, w);
+                }
+                return;
+            }
+            if u >= n {
+                return;
+            }
+            for &e in &adjacency[u] {
+                if d_min[e] >= rules.clearance {
+                    let edge = edges[e];
+                    let other = if edge.a == u { edge.b } else { edge.a };
+                    visit(other, Self::edge_cost(edge.length, d_min[e], rules));
+                }
+            }
+            if goal_links[u].is_finite() {
+                visit(g, goal_links[u]);
+            }
+        };
+        let heuristic = |i: usize| {
+            let p = if i == s { start } else if i == g { goal } else { nodes[i] };
+            (p[0] - goal[0]).hypot(p[1] - goal[1])
+        };
+        let GraphPath { nodes: path, cost } = self.astar.search(n + 2, s, g, neighbours, heuristic)?;
+        Some((path.into_iter().map(point).collect(), cost))
+    }
+}
