@@ -26,8 +26,10 @@ pub struct RobotConfig {
     /// Footprint width `W` along y, metres.
     pub width: f64,
     pub drive: Drive,
-    /// Forward speed limit, m/s (no reversing).
+    /// Forward speed limit, m/s.
     pub max_speed: f64,
+    /// Backward speed limit, m/s (0: the robot never reverses).
+    pub max_reverse_speed: f64,
     /// Sideways speed limit (holonomic only), m/s.
     pub max_lateral_speed: f64,
     /// Yaw-rate limit, rad/s.
@@ -45,6 +47,7 @@ impl Default for RobotConfig {
             width: 0.35,
             drive: Drive::Differential,
             max_speed: 0.6,
+            max_reverse_speed: 0.15,
             max_lateral_speed: 0.3,
             max_yaw_rate: 1.2,
             max_accel: 1.5,
@@ -72,7 +75,13 @@ pub struct RoadmapConfig {
 
 impl Default for RoadmapConfig {
     fn default() -> Self {
-        Self { node_spacing: 0.4, jitter: 0.5, connect_radius: 0.75, edge_clearance: 0.25, clearance_penalty: 5.0 }
+        Self {
+            node_spacing: 0.4,
+            jitter: 0.5,
+            connect_radius: 0.75,
+            edge_clearance: 0.25,
+            clearance_penalty: 5.0,
+        }
     }
 }
 
@@ -125,7 +134,8 @@ pub struct ControllerConfig {
     pub w_a: f64,
     /// `ε_c` of the clearance penalties, metres.
     pub eps_c: f64,
-    /// `r_eff`: footprint margin subtracted from clearances in `J_stat` and `J_dyn`, metres.
+    /// `r_eff`: footprint margin subtracted from clearances in `J_stat` and `J_dyn`, metres
+    /// (the footprint's half width).
     pub r_eff: f64,
     /// Hard minimum gap between the footprint and a dynamic obstacle, metres; also inflates the
     /// truncated VO discs.
@@ -158,7 +168,7 @@ impl Default for ControllerConfig {
             w_curr: 0.3,
             w_speed: 0.2,
             w_omega: 0.4,
-            w_c: 0.05,
+            w_c: 0.02,
             w_a: 1.0,
             eps_c: 0.05,
             r_eff: 0.175,
@@ -187,7 +197,7 @@ pub struct EpisodeConfig {
 
 impl Default for EpisodeConfig {
     fn default() -> Self {
-        Self { max_steps: 2000, goal_tolerance: 0.25, stuck_seconds: 30.0, stuck_progress: 0.25 }
+        Self { max_steps: 2000, goal_tolerance: 0.25, stuck_seconds: 60.0, stuck_progress: 0.25 }
     }
 }
 
@@ -210,7 +220,7 @@ impl Default for PlannerConfig {
     fn default() -> Self {
         Self {
             z_limit: 0.7,
-            preferred_clearance: 0.4,
+            preferred_clearance: 0.3,
             robot: RobotConfig::default(),
             roadmap: RoadmapConfig::default(),
             known_map: KnownMapConfig::default(),
@@ -240,6 +250,9 @@ impl Validate for PlannerConfig {
         ] {
             require_positive(key, v).map_err(|e| e.within("robot"))?;
         }
+        if !(r.max_reverse_speed >= 0.0 && r.max_reverse_speed.is_finite()) {
+            return Err(Invalid::new("robot.max_reverse_speed", "expected a finite number ≥ 0"));
+        }
         let m = &self.roadmap;
         for (key, v) in [
             ("node_spacing", m.node_spacing),
@@ -257,7 +270,10 @@ impl Validate for PlannerConfig {
         let k = &self.known_map;
         let f = &k.field;
         if !(f.x_min < 0.0 && f.x_max > 0.0 && f.y_min < 0.0 && f.y_max > 0.0) {
-            return Err(Invalid::new("known_map.field", "expected the field to contain the robot (min < 0 < max)"));
+            return Err(Invalid::new(
+                "known_map.field",
+                "expected the field to contain the robot (min < 0 < max)",
+            ));
         }
         require_count("known_map.rays", k.rays)?;
         require_count("known_map.replan_every", k.replan_every)?;
@@ -288,7 +304,10 @@ impl Validate for PlannerConfig {
             ("line_of_sight_clearance", c.line_of_sight_clearance),
         ] {
             if !(v >= 0.0 && v.is_finite()) {
-                return Err(Invalid::new(format!("controller.{key}"), format!("expected a finite number ≥ 0, got {v}")));
+                return Err(Invalid::new(
+                    format!("controller.{key}"),
+                    format!("expected a finite number ≥ 0, got {v}"),
+                ));
             }
         }
         require_count("controller.samples_v", c.samples_v)?;

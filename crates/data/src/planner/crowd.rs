@@ -41,8 +41,9 @@ impl Crowd for Vec<MovingDisc> {
 }
 
 /// A pedestrian walking back and forth along a polyline at constant speed. It pauses while its
-/// next position would bring it within `yield_distance` of the robot's footprint, as people do
-/// when a robot is in their way.
+/// next step would bring it closer to the robot's footprint and within `yield_distance` of it,
+/// as people do when a robot is in their way, and turns back after waiting `patience` seconds (so a robot
+/// waiting for it and it waiting for the robot cannot block each other forever).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Walker {
     pub path: Vec<[f64; 2]>,
@@ -55,6 +56,10 @@ pub struct Walker {
     pub progress: f64,
     /// +1 walking towards the path's end, -1 back.
     pub direction: f64,
+    /// Seconds it waits for the robot before turning back.
+    pub patience: f64,
+    /// Seconds it has been waiting.
+    pub waited: f64,
 }
 
 impl Walker {
@@ -121,12 +126,21 @@ impl Crowd for Walkers {
         for (walker, disc) in self.walkers.iter_mut().zip(&mut self.discs) {
             let (s, direction) = walker.next_progress(dt);
             let next = walker.point_at(s);
-            let blocked = footprint.distance_to_point(robot, next) - walker.radius < walker.yield_distance;
+            let now = walker.point_at(walker.progress);
+            // Only a step that brings it closer to the robot, and too close, is held back.
+            let gap_next = footprint.distance_to_point(robot, next);
+            let blocked = gap_next - walker.radius < walker.yield_distance
+                && gap_next < footprint.distance_to_point(robot, now);
             if blocked {
+                walker.waited += dt;
+                if walker.waited >= walker.patience {
+                    walker.direction = -walker.direction;
+                    walker.waited = 0.0;
+                }
                 *disc = Walkers::disc(walker, [0.0, 0.0]);
                 continue;
             }
-            let now = walker.point_at(walker.progress);
+            walker.waited = 0.0;
             walker.progress = s;
             walker.direction = direction;
             *disc = Walkers::disc(walker, [(next[0] - now[0]) / dt, (next[1] - now[1]) / dt]);

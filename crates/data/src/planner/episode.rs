@@ -13,10 +13,29 @@ use super::distance::clearance;
 use super::footprint::Footprint;
 use super::known::KnownMap;
 use super::map2::Map2;
-use super::roadmap::{EdgeRules, Roadmap, segment_min_distance};
+use super::roadmap::{EdgeRules, Roadmap, clear_segment, link_cost, segment_point_distance};
 use super::vo::{Controller, Decision, Situation, integrate};
-use crate::pose::Pose2;
+use crate::pose::{Pose2, wrap_angle};
 use crate::rng::Rng;
+
+/// Spacing of the points of the A* path searched for local goals, metres.
+const GUIDE_SPACING: f64 = 0.2;
+
+/// A robot whose position moved less than `WEDGED_DISTANCE` metres and whose heading changed by
+/// less than `WEDGED_TURN` radians over the last `WEDGED_STEPS` control steps is wedged: for `RECOVERY_STEPS` steps it
+/// takes the safe command that gains the most clearance. (An addition to the paper's controller,
+/// whose objective has no term that backs a robot out of a corner.)
+const WEDGED_STEPS: usize = 30;
+const WEDGED_DISTANCE: f64 = 0.1;
+const WEDGED_TURN: f64 = 0.3;
+const RECOVERY_STEPS: usize = 10;
+
+/// A new A* route replaces the one being followed only if it is cheaper by this much (metres of
+/// cost), or if the old one became unusable.
+const GUIDE_HYSTERESIS: f64 = 0.5;
+
+/// Below this speed (m/s) a pedestrian in view counts as standing, and A* plans around it.
+const STANDING_SPEED: f64 = 0.1;
 
 /// A scene prepared for planning: the true traversability map, its distance field and the
 /// roadmap's nodes and edges. Shared by all episodes in the scene.
@@ -78,9 +97,13 @@ pub struct PlannedEpisode {
     pub decisions: Vec<Decision>,
     /// The dynamic obstacles at each pose (`obstacles[i]` at time `i · dt`).
     pub obstacles: Vec<Vec<MovingDisc>>,
+    /// The VO local goal at each step (`local_goals[i]` steered `decisions[i]`).
+    pub local_goals: Vec<[f64; 2]>,
     /// Every A* path used.
     pub guides: Vec<GuidePath>,
     pub outcome: Outcome,
+    /// How often the robot was wedged and backed away from obstacles (see `choose`).
+    pub recoveries: usize,
     /// Smallest gap between the footprint and a static obstacle cell over the episode, metres
     /// (a lower bound: distance to cell centres less half a cell diagonal).
     pub min_static_clearance: f64,
@@ -105,7 +128,8 @@ impl PlannerMap {
         let m = &config.roadmap;
         let mut rng = Rng::new(seed);
         let step = occupied.resolution / 2.0;
-        let roadmap = Roadmap::sample(occupied.bounds(), m.node_spacing, m.jitter, m.connect_radius, step, &mut rng);
+        let roadmap =
+            Roadmap::sample(occupied.bounds(), m.node_spacing, m.jitter, m.connect_radius, step, &mut rng);
         let setup = (t1 - t0, t1.elapsed());
         Self { occupied, clearance, roadmap, config, setup }
     }
@@ -120,12 +144,20 @@ impl PlannerMap {
         }
     }
 
-    /// A* on the full true map: the privileged route and its cost, or `None` when the goal is
-    /// unreachable with the edge clearance.
-    pub fn privileged_path(&self, start: [f64; 2], goal: [f64; 2]) -> Option<(Vec<[f64; 2]>, f64)> {
+    /// A* on the full true map with edges needing `clearance` metres (the configured edge
+    /// clearance when `None`): the privileged route and its cost, or `None` when the goal is
+    /// unreachable.
+    pub fn privileged_path(
+        &self,
+        start: [f64; 2],
+        goal: [f64; 2],
+        clearance: Option<f64>,
+    ) -> Option<(Vec<[f64; 2]>, f64)> {
         let mut roadmap = self.roadmap.clone();
         roadmap.update_clearance(&self.clearance, None);
-        roadmap.plan(start, goal, &self.clearance, &self.edge_rules())
+        let mut rules = self.edge_rules();
+        rules.clearance = clearance.unwrap_or(rules.clearance);
+        roadmap.plan(start, goal, &self.clearance, &rules, &[])
     }
 
     fn controller(&self) -> Controller {
@@ -144,7 +176,8 @@ impl PlannerMap {
             return limit;
         }
         let half_diagonal = self.occupied.resolution * std::f64::consts::FRAC_1_SQRT_2;
-        let grown = Footprint { length: footprint.length + 2.0 * limit, width: footprint.width + 2.0 * limit };
+        let grown =
+            Footprint { length: footprint.length + 2.0 * limit, width: footprint.width + 2.0 * limit };
         grown
             .overlapping_cells(pose, &self.occupied)
             .filter(|&(ix, iy)| self.occupied.get(ix, iy))
@@ -186,13 +219,17 @@ impl PlannerMap {
             poses: vec![start],
             decisions: Vec::new(),
             obstacles: vec![crowd.obstacles().to_vec()],
+            local_goals: Vec::new(),
             guides: Vec::new(),
             outcome: Outcome::Timeout,
+            recoveries: 0,
             min_static_clearance: f64::INFINITY,
             min_dynamic_clearance: f64::INFINITY,
             profile: Profile::default(),
         };
-        let mut guide: Vec<[f64; 2]> = vec![[start.x, start.y], goal];
+        let mut guide = Guide::new(vec![[start.x, start.y], goal]);
+        let mut following = false;
+        let mut recover_until = 0;
         let mut local_index = 0;
         let (mut best_distance, mut best_time) = (f64::INFINITY, 0.0);
         for step in 0..config.episode.max_steps {
@@ -226,11 +263,38 @@ impl PlannerMap {
                     Knowledge::Observed => known.distance(),
                     Knowledge::Privileged => &self.clearance,
                 };
+                // Pedestrians standing still in view block the roadmap, so the guide goes around
+                // one that has stopped in the robot's way.
+                let blocked: Vec<([f64; 2], f64)> = crowd
+                    .obstacles()
+                    .iter()
+                    .filter(|o| o.velocity[0].hypot(o.velocity[1]) < STANDING_SPEED)
+                    .filter(|o| footprint.distance_to_point(&pose, o.position) < c.local_goal_range)
+                    .map(|o| (o.position, o.radius + c.dynamic_margin + rules.clearance))
+                    .collect();
                 let t = Instant::now();
-                if let Some((waypoints, cost)) = roadmap.plan([pose.x, pose.y], goal, field, &rules) {
-                    episode.guides.push(GuidePath { step, waypoints: waypoints.clone(), cost });
-                    guide = waypoints;
-                    local_index = 0;
+                let here = [pose.x, pose.y];
+                if let Some((waypoints, cost)) = roadmap.plan(here, goal, field, &rules, &blocked) {
+                    // Keep the route being followed unless it became unusable or the new one is
+                    // clearly cheaper: near-equal routes would otherwise alternate.
+                    let current = following
+                        .then(|| {
+                            guide.remaining_cost(
+                                local_index,
+                                here,
+                                field,
+                                &rules,
+                                &blocked,
+                                roadmap.sample_step,
+                            )
+                        })
+                        .flatten();
+                    if current.is_none_or(|old| cost < old - GUIDE_HYSTERESIS) {
+                        guide = Guide::new(waypoints.clone());
+                        episode.guides.push(GuidePath { step, waypoints, cost });
+                        local_index = 0;
+                        following = true;
+                    }
                 }
                 timed(&mut profile.astar, t);
             }
@@ -239,8 +303,15 @@ impl PlannerMap {
                 Knowledge::Privileged => &self.clearance,
             };
             let t = Instant::now();
-            local_index = local_goal(&guide, local_index, &pose, field, c.local_goal_range, c.line_of_sight_clearance);
-            let desired = controller.desired(&pose, guide[local_index], goal);
+            local_index = local_goal(
+                &guide.dense,
+                local_index,
+                &pose,
+                field,
+                c.local_goal_range,
+                c.line_of_sight_clearance,
+            );
+            let desired = controller.desired(&pose, &velocity, guide.dense[local_index], goal);
             let situation = Situation {
                 pose,
                 velocity,
@@ -249,16 +320,29 @@ impl PlannerMap {
                 obstacles: crowd.obstacles(),
                 desired,
             };
-            let decision = controller.choose(&situation);
+            // Wedged: hardly moved or turned over the last `WEDGED_STEPS` steps.
+            if step >= WEDGED_STEPS && recover_until <= step {
+                let then = episode.poses[step - WEDGED_STEPS];
+                let turned = wrap_angle(pose.yaw - then.yaw).abs();
+                if then.distance(&pose) < WEDGED_DISTANCE && turned < WEDGED_TURN {
+                    recover_until = step + RECOVERY_STEPS;
+                    episode.recoveries += 1;
+                }
+            }
+            let decision = controller.choose(&situation, step < recover_until);
             timed(&mut profile.vo, t);
             pose = integrate(&pose, &decision.command, c.dt);
             velocity = decision.command;
             crowd.advance(c.dt, &pose, &footprint);
             episode.decisions.push(decision);
+            episode.local_goals.push(guide.dense[local_index]);
             episode.poses.push(pose);
             episode.obstacles.push(crowd.obstacles().to_vec());
-            episode.min_static_clearance =
-                episode.min_static_clearance.min(self.static_gap(&footprint, &pose, config.preferred_clearance));
+            episode.min_static_clearance = episode.min_static_clearance.min(self.static_gap(
+                &footprint,
+                &pose,
+                config.preferred_clearance,
+            ));
             for o in crowd.obstacles() {
                 let gap = footprint.distance_to_point(&pose, o.position) - o.radius;
                 episode.min_dynamic_clearance = episode.min_dynamic_clearance.min(gap);
@@ -274,21 +358,85 @@ impl PlannerMap {
     }
 }
 
-/// Index of the farthest waypoint of `path` at or after `from` that lies within `range` of the
-/// robot and is in line of sight (the distance field along the segment stays at or above
-/// `clearance`); `from` itself when none is.
-fn local_goal(path: &[[f64; 2]], from: usize, pose: &Pose2, field: &Map2<f64>, range: f64, clearance: f64) -> usize {
+/// The A* path being followed: its waypoints, and the same path with points every
+/// `GUIDE_SPACING` metres, searched for local goals.
+struct Guide {
+    waypoints: Vec<[f64; 2]>,
+    dense: Vec<[f64; 2]>,
+    /// `dense[i]` lies on the segment `waypoints[segment[i] - 1] → waypoints[segment[i]]`.
+    segment: Vec<usize>,
+}
+
+impl Guide {
+    fn new(waypoints: Vec<[f64; 2]>) -> Self {
+        let (mut dense, mut segment) = (vec![waypoints[0]], vec![0]);
+        for (s, w) in waypoints.windows(2).enumerate() {
+            let n = ((w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / GUIDE_SPACING).ceil().max(1.0) as usize;
+            for k in 1..=n {
+                let f = k as f64 / n as f64;
+                dense.push([w[0][0] + f * (w[1][0] - w[0][0]), w[0][1] + f * (w[1][1] - w[0][1])]);
+                segment.push(s + 1);
+            }
+        }
+        Self { waypoints, dense, segment }
+    }
+
+    /// Cost of going from `robot` to the waypoint ahead of dense point `from` and on along the
+    /// rest of the path, under the same rules as A*; `None` if a part is no longer usable.
+    fn remaining_cost(
+        &self,
+        from: usize,
+        robot: [f64; 2],
+        field: &Map2<f64>,
+        rules: &EdgeRules,
+        blocked: &[([f64; 2], f64)],
+        step: f64,
+    ) -> Option<f64> {
+        let ahead = self.segment[from].max(1);
+        let mut points = vec![robot];
+        points.extend_from_slice(&self.waypoints[ahead..]);
+        let d_robot = field.at(robot).unwrap_or(0.0);
+        let last = points.len() - 2;
+        let mut cost = 0.0;
+        for (k, w) in points.windows(2).enumerate() {
+            if blocked.iter().any(|&(c, r)| segment_point_distance(w[0], w[1], c) < r) {
+                return None;
+            }
+            let d_end = (k == last).then(|| field.at(w[1]).unwrap_or(0.0));
+            cost += link_cost(field, w[0], w[1], (k == 0).then_some(d_robot), d_end, rules, step)?;
+        }
+        Some(cost)
+    }
+}
+
+/// Index of the farthest waypoint of `path` after `from` that lies within `range` of the robot
+/// and is in line of sight (the distance field along the segment stays at or above
+/// `clearance`). When none is, the waypoint after the one nearest the robot: the local goal
+/// never runs ahead of a robot that is not moving.
+fn local_goal(
+    path: &[[f64; 2]],
+    from: usize,
+    pose: &Pose2,
+    field: &Map2<f64>,
+    range: f64,
+    clearance: f64,
+) -> usize {
     let here = [pose.x, pose.y];
-    let step = field.resolution / 2.0;
-    let threshold = clearance.min(field.at(here).unwrap_or(0.0) * 0.99);
+    let d_here = field.at(here).unwrap_or(0.0);
     for j in (from + 1..path.len()).rev() {
         let q = path[j];
         if (q[0] - here[0]).hypot(q[1] - here[1]) > range {
             continue;
         }
-        if segment_min_distance(field, here, q, step) >= threshold {
+        if clear_segment(field, here, q, clearance, Some(d_here), None, field.resolution / 2.0).is_some() {
             return j;
         }
     }
-    from.min(path.len() - 1)
+    let nearest = (0..path.len())
+        .min_by(|&a, &b| {
+            let d = |i: usize| (path[i][0] - here[0]).hypot(path[i][1] - here[1]);
+            d(a).total_cmp(&d(b))
+        })
+        .unwrap_or(from);
+    (nearest + 1).min(path.len() - 1)
 }

@@ -66,7 +66,8 @@ impl Footprint {
         let r = map.resolution;
         let lo = |i: usize| corners.iter().map(|c| c[i]).fold(f64::INFINITY, f64::min);
         let hi = |i: usize| corners.iter().map(|c| c[i]).fold(f64::NEG_INFINITY, f64::max);
-        let cell = |v: f64, o: f64, n: usize| (((v - o) / r).floor().max(0.0) as usize).min(n.saturating_sub(1));
+        let cell =
+            |v: f64, o: f64, n: usize| (((v - o) / r).floor().max(0.0) as usize).min(n.saturating_sub(1));
         let (ix0, ix1) = (cell(lo(0), map.origin[0], map.width), cell(hi(0), map.origin[0], map.width));
         let (iy0, iy1) = (cell(lo(1), map.origin[1], map.height), cell(hi(1), map.origin[1], map.height));
         let (s, c) = pose.yaw.sin_cos();

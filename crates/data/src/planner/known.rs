@@ -51,7 +51,11 @@ pub struct KnownMap {
 impl KnownMap {
     /// All unknown, over the geometry of `like`; the distance field is capped at `cap` metres.
     pub fn new<T>(like: &Map2<T>, cap: f64) -> Self {
-        Self { cells: like.same_shape(Cell::Unknown), distance: CappedDistance::new(like, cap), changed: None }
+        Self {
+            cells: like.same_shape(Cell::Unknown),
+            distance: CappedDistance::new(like, cap),
+            changed: None,
+        }
     }
 
     pub fn cells(&self) -> &Map2<Cell> {
@@ -72,7 +76,13 @@ impl KnownMap {
     /// `truth` (occupied = `true`), each stopping at the first occupied cell (marked occupied) or
     /// at the edge of `field`; the cells they cross are marked free. Returns the number of newly
     /// known obstacles.
-    pub fn observe(&mut self, pose: &Pose2, truth: &Map2<bool>, field: &ReceptiveField, rays: usize) -> usize {
+    pub fn observe(
+        &mut self,
+        pose: &Pose2,
+        truth: &Map2<bool>,
+        field: &ReceptiveField,
+        rays: usize,
+    ) -> usize {
         let Some(start) = truth.cell_of([pose.x, pose.y]) else { return 0 };
         let r = truth.resolution;
         let mut added = 0;
@@ -135,7 +145,12 @@ impl KnownMap {
     fn mark_changed(&mut self, ix: usize, iy: usize) {
         let reach = (self.distance.cap() / self.cells.resolution).ceil() as usize;
         let (w, h) = (self.cells.width, self.cells.height);
-        let b = [ix.saturating_sub(reach), iy.saturating_sub(reach), (ix + reach).min(w - 1), (iy + reach).min(h - 1)];
+        let b = [
+            ix.saturating_sub(reach),
+            iy.saturating_sub(reach),
+            (ix + reach).min(w - 1),
+            (iy + reach).min(h - 1),
+        ];
         self.changed = Some(match self.changed {
             None => b,
             Some(c) => [c[0].min(b[0]), c[1].min(b[1]), c[2].max(b[2]), c[3].max(b[3])],

@@ -8,6 +8,10 @@
 //! writes `p_rel = p^c − p^o` and calls `p_relᵀ v_rel > 0` closing; with that definition a
 //! positive product means the corner moves away. The controller uses the closing condition
 //! `(p^o − p^c)ᵀ v_rel > 0`, which is what the text means.
+//!
+//! One addition to the paper: at each re-plan, pedestrians standing still within view block the
+//! roadmap edges near them, so the A* guide leads around a person who stopped in the robot's way
+//! (otherwise the VO controller, which only avoids, and the person, who waits, deadlock).
 
 mod astar;
 mod config;
@@ -21,12 +25,16 @@ mod roadmap;
 mod vo;
 
 pub use astar::{AStar, GraphPath};
-pub use config::{ControllerConfig, Drive, EpisodeConfig, KnownMapConfig, PlannerConfig, RoadmapConfig, RobotConfig};
+pub use config::{
+    ControllerConfig, Drive, EpisodeConfig, KnownMapConfig, PlannerConfig, RoadmapConfig, RobotConfig,
+};
 pub use crowd::{Crowd, MovingDisc, Walker, Walkers};
 pub use distance::{CappedDistance, clearance, dt1d, edt};
 pub use episode::{GuidePath, Knowledge, Outcome, PlannedEpisode, PlannerMap, Profile};
 pub use footprint::Footprint;
 pub use known::{Cell, KnownMap, ReceptiveField};
 pub use map2::{Map2, traversability};
-pub use roadmap::{Edge, EdgeRules, Roadmap, segment_min_distance};
+pub use roadmap::{
+    Edge, EdgeRules, Roadmap, clear_segment, link_cost, segment_min_distance, segment_point_distance,
+};
 pub use vo::{Command, Controller, Decision, Desired, Situation, in_truncated_vo, integrate, point_velocity};

@@ -41,7 +41,7 @@ pub struct Roadmap {
     /// `d_min(e)` per edge under the field last given to [`Roadmap::update_clearance`].
     pub edge_min_distance: Vec<f64>,
     /// Spacing of distance samples along segments, metres.
-    sample_step: f64,
+    pub sample_step: f64,
     astar: AStar,
 }
 
@@ -59,6 +59,63 @@ pub fn segment_min_distance(distance: &Map2<f64>, a: [f64; 2], b: [f64; 2], step
         }
     }
     min
+}
+
+/// Distance from point `c` to the segment `p → q`.
+pub fn segment_point_distance(p: [f64; 2], q: [f64; 2], c: [f64; 2]) -> f64 {
+    let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
+    let len2 = dx * dx + dy * dy;
+    let t = if len2 > 0.0 { (((c[0] - p[0]) * dx + (c[1] - p[1]) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    (p[0] + t * dx - c[0]).hypot(p[1] + t * dy - c[1])
+}
+
+/// The minimum of `distance` along the straight segment `p → q` (samples every `step` metres),
+/// or `None` when it drops below `clearance`. `d_p` (`d_q`) relaxes the clearance for the first
+/// (last) `clearance` metres to `0.99 · d_p`: an end that is itself that close to an obstacle
+/// (the robot is already there) may be left or reached, but the rest keeps the clearance.
+pub fn clear_segment(
+    distance: &Map2<f64>,
+    p: [f64; 2],
+    q: [f64; 2],
+    clearance: f64,
+    d_p: Option<f64>,
+    d_q: Option<f64>,
+    step: f64,
+) -> Option<f64> {
+    let length = (p[0] - q[0]).hypot(p[1] - q[1]);
+    let n = (length / step).ceil().max(1.0) as usize;
+    let mut d_min = f64::INFINITY;
+    for i in 0..=n {
+        let f = i as f64 / n as f64;
+        let d = distance.at([p[0] + f * (q[0] - p[0]), p[1] + f * (q[1] - p[1])]).unwrap_or(0.0);
+        let mut threshold = clearance;
+        if let Some(d_p) = d_p.filter(|_| f * length < clearance) {
+            threshold = threshold.min(d_p * 0.99);
+        }
+        if let Some(d_q) = d_q.filter(|_| (1.0 - f) * length < clearance) {
+            threshold = threshold.min(d_q * 0.99);
+        }
+        if d < threshold {
+            return None;
+        }
+        d_min = d_min.min(d);
+    }
+    Some(d_min)
+}
+
+/// Cost of a straight link `p → q` under the paper's edge cost, or `None` when it is not clear
+/// (see [`clear_segment`] for `d_p` and `d_q`).
+pub fn link_cost(
+    distance: &Map2<f64>,
+    p: [f64; 2],
+    q: [f64; 2],
+    d_p: Option<f64>,
+    d_q: Option<f64>,
+    rules: &EdgeRules,
+    step: f64,
+) -> Option<f64> {
+    let d_min = clear_segment(distance, p, q, rules.clearance, d_p, d_q, step)?;
+    Some(Roadmap::edge_cost((p[0] - q[0]).hypot(p[1] - q[1]), d_min, rules))
 }
 
 impl Roadmap {
@@ -133,23 +190,31 @@ impl Roadmap {
     }
 
     /// A* from `start` to `goal` over the usable edges under the field last given to
-    /// `update_clearance`; `distance` is that field, used for the start and goal links. Returns
-    /// the waypoints (start and goal included) and the path cost.
+    /// `update_clearance`; `distance` is that field, used for the start and goal links. Edges
+    /// and links passing within a `blocked` disc (centre, radius) are unusable. Returns the
+    /// waypoints (start and goal included) and the path cost.
     pub fn plan(
         &mut self,
         start: [f64; 2],
         goal: [f64; 2],
         distance: &Map2<f64>,
         rules: &EdgeRules,
+        blocked: &[([f64; 2], f64)],
     ) -> Option<(Vec<[f64; 2]>, f64)> {
         let n = self.nodes.len();
+        let crosses_blocked =
+            |p: [f64; 2], q: [f64; 2]| blocked.iter().any(|&(c, r)| segment_point_distance(p, q, c) < r);
+        let edge_blocked: Vec<bool> = if blocked.is_empty() {
+            Vec::new()
+        } else {
+            self.edges.iter().map(|e| crosses_blocked(self.nodes[e.a], self.nodes[e.b])).collect()
+        };
         let (s, g) = (n, n + 1);
-        // Links may start or end closer to an obstacle than `clearance` when the start or goal
-        // itself is that close: the robot is already there.
-        let link = |p: [f64; 2], q: [f64; 2], end_distance: f64| {
-            let d = segment_min_distance(distance, p, q, self.sample_step);
-            let threshold = rules.clearance.min(end_distance * 0.99);
-            (d >= threshold).then(|| Self::edge_cost((p[0] - q[0]).hypot(p[1] - q[1]), d, rules))
+        let link = |p: [f64; 2], q: [f64; 2], d_p: Option<f64>, d_q: Option<f64>| {
+            if crosses_blocked(p, q) {
+                return None;
+            }
+            link_cost(distance, p, q, d_p, d_q, rules, self.sample_step)
         };
         let (d_start, d_goal) = (distance.at(start).unwrap_or(0.0), distance.at(goal).unwrap_or(0.0));
         let near = |p: [f64; 2]| {
@@ -159,17 +224,27 @@ impl Roadmap {
                 .filter(move |(_, q)| (q[0] - p[0]).hypot(q[1] - p[1]) < rules.link_radius)
                 .map(|(i, _)| i)
         };
-        let start_links: Vec<(usize, f64)> =
-            near(start).filter_map(|i| link(start, self.nodes[i], d_start).map(|w| (i, w))).collect();
+        let start_links: Vec<(usize, f64)> = near(start)
+            .filter_map(|i| link(start, self.nodes[i], Some(d_start), None).map(|w| (i, w)))
+            .collect();
         let mut goal_links = vec![f64::INFINITY; n];
         for i in near(goal) {
-            if let Some(w) = link(self.nodes[i], goal, d_goal) {
+            if let Some(w) = link(self.nodes[i], goal, None, Some(d_goal)) {
                 goal_links[i] = w;
             }
         }
-        let direct = link(start, goal, d_start.min(d_goal));
-        let point = |i: usize| if i == s { start } else if i == g { goal } else { self.nodes[i] };
-        let (nodes, edges, adjacency, d_min) = (&self.nodes, &self.edges, &self.adjacency, &self.edge_min_distance);
+        let direct = link(start, goal, Some(d_start), Some(d_goal));
+        let point = |i: usize| {
+            if i == s {
+                start
+            } else if i == g {
+                goal
+            } else {
+                self.nodes[i]
+            }
+        };
+        let (nodes, edges, adjacency, d_min) =
+            (&self.nodes, &self.edges, &self.adjacency, &self.edge_min_distance);
         let neighbours = |u: usize, visit: &mut dyn FnMut(usize, f64)| {
             if u == s {
                 for &(i, w) in &start_links {
@@ -184,7 +259,7 @@ impl Roadmap {
                 return;
             }
             for &e in &adjacency[u] {
-                if d_min[e] >= rules.clearance {
+                if d_min[e] >= rules.clearance && !edge_blocked.get(e).copied().unwrap_or(false) {
                     let edge = edges[e];
                     let other = if edge.a == u { edge.b } else { edge.a };
                     visit(other, Self::edge_cost(edge.length, d_min[e], rules));
@@ -195,7 +270,13 @@ impl Roadmap {
             }
         };
         let heuristic = |i: usize| {
-            let p = if i == s { start } else if i == g { goal } else { nodes[i] };
+            let p = if i == s {
+                start
+            } else if i == g {
+                goal
+            } else {
+                nodes[i]
+            };
             (p[0] - goal[0]).hypot(p[1] - goal[1])
         };
         let GraphPath { nodes: path, cost } = self.astar.search(n + 2, s, g, neighbours, heuristic)?;

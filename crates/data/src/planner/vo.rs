@@ -8,6 +8,9 @@ use super::footprint::Footprint;
 use super::map2::Map2;
 use crate::pose::{Pose2, wrap_angle};
 
+/// Heading errors beyond this (radians) count as "behind" for keeping the turning direction.
+const BEHIND: f64 = 2.6;
+
 /// A velocity command in the robot frame: `vx` forward and `vy` left in m/s, `omega` in rad/s.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Command {
@@ -127,7 +130,7 @@ impl Controller {
     pub fn candidates(&self, velocity: &Command) -> Vec<Command> {
         let (r, c) = (&self.robot, &self.config);
         let dv = r.max_accel * c.dt;
-        let vx = axis_candidates(velocity.vx, dv, 0.0, r.max_speed, c.samples_v);
+        let vx = axis_candidates(velocity.vx, dv, -r.max_reverse_speed, r.max_speed, c.samples_v);
         let vy = match r.drive {
             Drive::Differential => vec![0.0],
             Drive::Holonomic => {
@@ -219,7 +222,14 @@ impl Controller {
     /// diagonal the whole interval is free. Otherwise the interval is split into sub-steps of at
     /// most `collision_step` metres of point motion, and the footprint grown by one sub-step's
     /// motion is tested exactly at each: the grown rectangles cover the swept area.
-    pub fn sweep_collides(&self, s: &Situation, u: &Command, footprint: &Footprint, t0: f64, t1: f64) -> bool {
+    pub fn sweep_collides(
+        &self,
+        s: &Situation,
+        u: &Command,
+        footprint: &Footprint,
+        t0: f64,
+        t1: f64,
+    ) -> bool {
         let r = footprint.circumscribed_radius();
         let point_speed = u.vx.hypot(u.vy) + u.omega.abs() * r;
         let motion = point_speed * (t1 - t0);
@@ -245,9 +255,13 @@ impl Controller {
         let tracking = c.w_v * norm(u.vx - s.desired.v[0], u.vy - s.desired.v[1]);
         let smoothness = c.w_curr * norm(u.vx - s.velocity.vx, u.vy - s.velocity.vy);
         let turning = c.w_omega * (u.omega - s.desired.omega).abs();
-        let j_stat = if d_stat < self.preferred_clearance { c.w_c / (d_stat.max(0.0) + c.eps_c) } else { 0.0 };
-        let j_dyn =
-            if d_dyn < 1.5 * self.preferred_clearance { 2.0 * c.w_c / (d_dyn.max(0.0) + c.eps_c) } else { 0.0 };
+        let j_stat =
+            if d_stat < self.preferred_clearance { c.w_c / (d_stat.max(0.0) + c.eps_c) } else { 0.0 };
+        let j_dyn = if d_dyn < 1.5 * self.preferred_clearance {
+            2.0 * c.w_c / (d_dyn.max(0.0) + c.eps_c)
+        } else {
+            0.0
+        };
         let alignment = if speed > 1e-12 {
             let (sn, cs) = s.pose.yaw.sin_cos();
             let v_hat = [(cs * u.vx - sn * u.vy) / speed, (sn * u.vx + cs * u.vy) / speed];
@@ -261,12 +275,22 @@ impl Controller {
 
     /// `v_des` and `ω_des` towards `local_goal`: heading-aligned forward motion, slowing within
     /// `slowdown_distance` of `final_goal`; no translation while the heading error exceeds the
-    /// in-place-turning angle.
-    pub fn desired(&self, pose: &Pose2, local_goal: [f64; 2], final_goal: [f64; 2]) -> Desired {
+    /// in-place-turning angle. A goal almost straight behind keeps the current turning direction
+    /// (`velocity`), so the sign of a ±π error cannot flip the turn every step.
+    pub fn desired(
+        &self,
+        pose: &Pose2,
+        velocity: &Command,
+        local_goal: [f64; 2],
+        final_goal: [f64; 2],
+    ) -> Desired {
         let (dx, dy) = (local_goal[0] - pose.x, local_goal[1] - pose.y);
         let distance = dx.hypot(dy);
         let goal_direction = if distance > 1e-9 { [dx / distance, dy / distance] } else { [0.0, 0.0] };
-        let error = if distance > 1e-9 { wrap_angle(dy.atan2(dx) - pose.yaw) } else { 0.0 };
+        let mut error = if distance > 1e-9 { wrap_angle(dy.atan2(dx) - pose.yaw) } else { 0.0 };
+        if error.abs() > BEHIND && velocity.omega.abs() > 1e-9 {
+            error = error.abs() * velocity.omega.signum();
+        }
         let c = &self.config;
         let to_goal = (final_goal[0] - pose.x).hypot(final_goal[1] - pose.y);
         let speed = self.robot.max_speed * (to_goal / c.slowdown_distance).min(1.0);
@@ -276,15 +300,17 @@ impl Controller {
     }
 
     /// Picks the safe candidate of least `J(u)` (the first on ties, candidates in
-    /// [`Controller::candidates`] order), or brakes when none is safe.
-    pub fn choose(&self, s: &Situation) -> Decision {
+    /// [`Controller::candidates`] order), or brakes when none is safe. With `recovering` the
+    /// cost is `-d_stat` instead: the safe command that gets farthest from static obstacles,
+    /// for a robot wedged where every command towards the goal is unsafe.
+    pub fn choose(&self, s: &Situation, recovering: bool) -> Decision {
         let mut best: Option<Decision> = None;
         for u in self.candidates(&s.velocity) {
             if self.violates_vo(&s.pose, &u, s.obstacles) {
                 continue;
             }
             let Some((d_stat, d_dyn)) = self.rollout(s, &u) else { continue };
-            let cost = self.objective(s, &u, d_stat, d_dyn);
+            let cost = if recovering { -d_stat } else { self.objective(s, &u, d_stat, d_dyn) };
             if best.is_none_or(|b| cost < b.cost) {
                 best = Some(Decision { command: u, cost, fallback: false });
             }
