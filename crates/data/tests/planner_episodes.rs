@@ -168,11 +168,8 @@ fn check_hard_constraints(planner: &PlannerMap, pose: &Pose2, decision: &Decisio
     // Truncated VO, as closest approach of each corner's relative motion over [0, T_VO].
     let (s, c) = pose.yaw.sin_cos();
     let v = [c * u.vx - s * u.vy, s * u.vx + c * u.vy];
-    for (corner, body) in
-        rectangle(pose, length, width).iter().zip([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
-    {
+    for corner in rectangle(pose, length, width) {
         let r = [corner[0] - pose.x, corner[1] - pose.y];
-        let _ = body;
         let vc = [v[0] - u.omega * r[1], v[1] + u.omega * r[0]];
         for o in obstacles {
             let p = [o.position[0] - corner[0], o.position[1] - corner[1]];

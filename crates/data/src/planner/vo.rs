@@ -301,8 +301,9 @@ impl Controller {
 
     /// Picks the safe candidate of least `J(u)` (the first on ties, candidates in
     /// [`Controller::candidates`] order), or brakes when none is safe. With `recovering` the
-    /// cost is `-d_stat` instead: the safe command that gets farthest from static obstacles,
-    /// for a robot wedged where every command towards the goal is unsafe.
+    /// cost is `-min(d_stat, d_dyn)` instead: the safe command that gets farthest from static
+    /// and dynamic obstacles, for a robot wedged where every command towards the goal is unsafe
+    /// (or blocked by a person waiting for it).
     pub fn choose(&self, s: &Situation, recovering: bool) -> Decision {
         let mut best: Option<Decision> = None;
         for u in self.candidates(&s.velocity) {
@@ -310,7 +311,7 @@ impl Controller {
                 continue;
             }
             let Some((d_stat, d_dyn)) = self.rollout(s, &u) else { continue };
-            let cost = if recovering { -d_stat } else { self.objective(s, &u, d_stat, d_dyn) };
+            let cost = if recovering { -d_stat.min(d_dyn) } else { self.objective(s, &u, d_stat, d_dyn) };
             if best.is_none_or(|b| cost < b.cost) {
                 best = Some(Decision { command: u, cost, fallback: false });
             }
