@@ -245,7 +245,7 @@ fn two_door_map() -> Map2<bool> {
 fn the_papers_cost_prefers_the_high_clearance_route() {
     let map = two_door_map();
     let field = data::planner::clearance(&map);
-    let mut roadmap = Roadmap::sample(map.bounds(), 0.2, 0.0, 0.45, 0.025, &mut Rng::new(1));
+    let mut roadmap = Roadmap::sample(&map, 0.2, 0.0, 0.45, 0.025, &mut Rng::new(1));
     roadmap.update_clearance(&field, None);
     let (start, goal) = ([1.0, 2.0], [5.0, 2.0]);
     let plan = |roadmap: &mut Roadmap, penalty: f64| {

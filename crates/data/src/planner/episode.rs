@@ -128,8 +128,7 @@ impl PlannerMap {
         let m = &config.roadmap;
         let mut rng = Rng::new(seed);
         let step = occupied.resolution / 2.0;
-        let roadmap =
-            Roadmap::sample(occupied.bounds(), m.node_spacing, m.jitter, m.connect_radius, step, &mut rng);
+        let roadmap = Roadmap::sample(&occupied, m.node_spacing, m.jitter, m.connect_radius, step, &mut rng);
         let setup = (t1 - t0, t1.elapsed());
         Self { occupied, clearance, roadmap, config, setup }
     }
@@ -176,10 +175,8 @@ impl PlannerMap {
             return limit;
         }
         let half_diagonal = self.occupied.resolution * std::f64::consts::FRAC_1_SQRT_2;
-        let grown =
-            Footprint { length: footprint.length + 2.0 * limit, width: footprint.width + 2.0 * limit };
-        grown
-            .overlapping_cells(pose, &self.occupied)
+        footprint
+            .bounding_cells(pose, &self.occupied, limit + half_diagonal)
             .filter(|&(ix, iy)| self.occupied.get(ix, iy))
             .map(|(ix, iy)| footprint.distance_to_point(pose, self.occupied.center(ix, iy)) - half_diagonal)
             .fold(limit, f64::min)

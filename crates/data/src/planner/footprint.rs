@@ -34,55 +34,80 @@ impl Footprint {
         let [bx, by] = pose.inverse_transform_point(p);
         let dx = (bx.abs() - self.length / 2.0).max(0.0);
         let dy = (by.abs() - self.width / 2.0).max(0.0);
-        dx.hypot(dy)
+        (dx * dx + dy * dy).sqrt()
+    }
+
+    /// Discs covering the rectangle: it is cut into `n` equal pieces along its length and each
+    /// disc circumscribes one piece. Centres in the robot frame and the common radius.
+    pub fn cover(&self) -> (Vec<[f64; 2]>, f64) {
+        let n = (self.length / self.width).ceil().max(1.0) as usize;
+        let piece = self.length / n as f64;
+        let centres = (0..n).map(|i| [-self.length / 2.0 + piece * (i as f64 + 0.5), 0.0]).collect();
+        (centres, (piece / 2.0).hypot(self.width / 2.0))
+    }
+
+    /// Whether every point within `margin` of the rectangle at `pose` is provably free, from the
+    /// distance field alone: each covering disc (grown by `margin`) is farther from every
+    /// obstacle cell than the distance field's cell-centre error (one cell diagonal).
+    pub fn clear_by_distance(&self, pose: &Pose2, clearance: &Map2<f64>, margin: f64) -> bool {
+        let diagonal = clearance.resolution * std::f64::consts::SQRT_2;
+        if clearance.at([pose.x, pose.y]).is_some_and(|d| d > self.circumscribed_radius() + margin + diagonal)
+        {
+            return true;
+        }
+        let (centres, radius) = self.cover();
+        let (s, c) = pose.yaw.sin_cos();
+        centres.iter().all(|&[bx, by]| {
+            let p = [pose.x + c * bx - s * by, pose.y + s * bx + c * by];
+            clearance.at(p).is_some_and(|d| d > radius + margin + diagonal)
+        })
     }
 
     /// Whether the rectangle at `pose` overlaps an occupied cell of `occupied` or leaves the
-    /// map. `clearance` is the map's distance field (metres to the nearest occupied cell
-    /// centre): a centre farther than the circumscribed radius plus half a cell diagonal from
-    /// every obstacle is free without looking at cells.
+    /// map. `clearance` is the map's distance field (metres between cell centres), which
+    /// decides most poses without looking at cells.
     pub fn collides(&self, pose: &Pose2, occupied: &Map2<bool>, clearance: &Map2<f64>) -> bool {
-        let half_diagonal = occupied.resolution * std::f64::consts::FRAC_1_SQRT_2;
         let corners = self.corners(pose);
         let [x0, y0, x1, y1] = occupied.bounds();
         if corners.iter().any(|c| c[0] < x0 || c[1] < y0 || c[0] >= x1 || c[1] >= y1) {
             return true;
         }
-        match clearance.at([pose.x, pose.y]) {
-            Some(d) if d > self.circumscribed_radius() + half_diagonal => return false,
-            None => return true,
-            _ => {}
+        if self.clear_by_distance(pose, clearance, 0.0) {
+            return false;
         }
-        self.overlapping_cells(pose, occupied).any(|(ix, iy)| occupied.get(ix, iy))
+        self.bounding_cells(pose, occupied, 0.0)
+            .any(|(ix, iy)| occupied.get(ix, iy) && self.overlaps_cell(pose, occupied, ix, iy))
     }
 
-    /// Cells of `map` whose squares overlap the rectangle at `pose` (separating-axis test).
-    pub fn overlapping_cells<'a, T>(
-        &'a self,
-        pose: &'a Pose2,
-        map: &'a Map2<T>,
-    ) -> impl Iterator<Item = (usize, usize)> + 'a {
+    /// Cells of `map` under the bounding box of the rectangle at `pose` grown by `grow` metres.
+    pub fn bounding_cells<T>(
+        &self,
+        pose: &Pose2,
+        map: &Map2<T>,
+        grow: f64,
+    ) -> impl Iterator<Item = (usize, usize)> {
         let corners = self.corners(pose);
+        let lo = |i: usize| corners.iter().map(|c| c[i]).fold(f64::INFINITY, f64::min) - grow;
+        let hi = |i: usize| corners.iter().map(|c| c[i]).fold(f64::NEG_INFINITY, f64::max) + grow;
         let r = map.resolution;
-        let lo = |i: usize| corners.iter().map(|c| c[i]).fold(f64::INFINITY, f64::min);
-        let hi = |i: usize| corners.iter().map(|c| c[i]).fold(f64::NEG_INFINITY, f64::max);
         let cell =
             |v: f64, o: f64, n: usize| (((v - o) / r).floor().max(0.0) as usize).min(n.saturating_sub(1));
         let (ix0, ix1) = (cell(lo(0), map.origin[0], map.width), cell(hi(0), map.origin[0], map.width));
         let (iy0, iy1) = (cell(lo(1), map.origin[1], map.height), cell(hi(1), map.origin[1], map.height));
+        (iy0..=iy1).flat_map(move |iy| (ix0..=ix1).map(move |ix| (ix, iy)))
+    }
+
+    /// Whether the square of cell `(ix, iy)` of `map` overlaps the rectangle at `pose`
+    /// (separating-axis test on the rectangle's and the square's axes).
+    pub fn overlaps_cell<T>(&self, pose: &Pose2, map: &Map2<T>, ix: usize, iy: usize) -> bool {
+        let [cx, cy] = map.center(ix, iy);
+        let (dx, dy) = (cx - pose.x, cy - pose.y);
         let (s, c) = pose.yaw.sin_cos();
-        let (hl, hw) = (self.length / 2.0, self.width / 2.0);
-        (iy0..=iy1).flat_map(move |iy| (ix0..=ix1).map(move |ix| (ix, iy))).filter(move |&(ix, iy)| {
-            let [cx, cy] = map.center(ix, iy);
-            let (dx, dy) = (cx - pose.x, cy - pose.y);
-            let h = r / 2.0;
-            // Rectangle axes: project the square (half size h) onto them.
-            let along = (c * dx + s * dy).abs() - h * (c.abs() + s.abs());
-            let across = (-s * dx + c * dy).abs() - h * (s.abs() + c.abs());
-            // Square axes (world x, y): project the rectangle onto them.
-            let world_x = dx.abs() - (hl * c.abs() + hw * s.abs()) - h;
-            let world_y = dy.abs() - (hl * s.abs() + hw * c.abs()) - h;
-            along < hl && across < hw && world_x < 0.0 && world_y < 0.0
-        })
+        let (hl, hw, h) = (self.length / 2.0, self.width / 2.0, map.resolution / 2.0);
+        let along = (c * dx + s * dy).abs() - h * (c.abs() + s.abs());
+        let across = (-s * dx + c * dy).abs() - h * (s.abs() + c.abs());
+        let world_x = dx.abs() - (hl * c.abs() + hw * s.abs()) - h;
+        let world_y = dy.abs() - (hl * s.abs() + hw * c.abs()) - h;
+        along < hl && across < hw && world_x < 0.0 && world_y < 0.0
     }
 }

@@ -40,6 +40,15 @@ pub struct Roadmap {
     pub adjacency: Vec<Vec<usize>>,
     /// `d_min(e)` per edge under the field last given to [`Roadmap::update_clearance`].
     pub edge_min_distance: Vec<f64>,
+    /// The map cells the distance samples of edge `e` fall in are
+    /// `edge_cells[edge_cell_start[e]..edge_cell_start[e + 1]]` (`u32::MAX`: outside the map).
+    edge_cells: Vec<u32>,
+    edge_cell_start: Vec<usize>,
+    /// The jittered grid: node `iy · grid.0 + ix` started at grid cell `(ix, iy)` of `spacing`
+    /// metres from `origin`.
+    grid: (usize, usize),
+    spacing: f64,
+    origin: [f64; 2],
     /// Spacing of distance samples along segments, metres.
     pub sample_step: f64,
     astar: AStar,
@@ -119,18 +128,19 @@ pub fn link_cost(
 }
 
 impl Roadmap {
-    /// Nodes on a grid of `spacing` metres over `bounds` `[x0, y0, x1, y1]`, each jittered by up
-    /// to `jitter · spacing / 2` per axis; edges between every pair closer than `connect_radius`.
-    /// `sample_step` is the spacing of distance samples along edges.
-    pub fn sample(
-        bounds: [f64; 4],
+    /// Nodes on a grid of `spacing` metres over the extent of `map`, each jittered by up to
+    /// `jitter · spacing / 2` per axis; edges between every pair closer than `connect_radius`.
+    /// `sample_step` is the spacing of distance samples along edges; distance fields given to
+    /// [`Roadmap::update_clearance`] must have `map`'s geometry.
+    pub fn sample<T>(
+        map: &Map2<T>,
         spacing: f64,
         jitter: f64,
         connect_radius: f64,
         sample_step: f64,
         rng: &mut Rng,
     ) -> Self {
-        let [x0, y0, x1, y1] = bounds;
+        let [x0, y0, x1, y1] = map.bounds();
         let (nx, ny) = (((x1 - x0) / spacing).floor() as usize, ((y1 - y0) / spacing).floor() as usize);
         let mut nodes = Vec::with_capacity(nx * ny);
         for iy in 0..ny {
@@ -166,8 +176,53 @@ impl Roadmap {
                 }
             }
         }
+        let (mut edge_cells, mut edge_cell_start) = (Vec::new(), vec![0]);
+        for e in &edges {
+            let (p, q) = (nodes[e.a], nodes[e.b]);
+            let n = (e.length / sample_step).ceil().max(1.0) as usize;
+            for i in 0..=n {
+                let f = i as f64 / n as f64;
+                let cell = match map.cell_of([p[0] + f * (q[0] - p[0]), p[1] + f * (q[1] - p[1])]) {
+                    Some((ix, iy)) => (iy * map.width + ix) as u32,
+                    None => u32::MAX,
+                };
+                if edge_cells.len() == *edge_cell_start.last().expect("non-empty")
+                    || edge_cells.last() != Some(&cell)
+                {
+                    edge_cells.push(cell);
+                }
+            }
+            edge_cell_start.push(edge_cells.len());
+        }
         let edge_min_distance = vec![f64::INFINITY; edges.len()];
-        Self { nodes, edges, adjacency, edge_min_distance, sample_step, astar: AStar::default() }
+        Self {
+            nodes,
+            edges,
+            adjacency,
+            edge_min_distance,
+            edge_cells,
+            edge_cell_start,
+            grid: (nx, ny),
+            spacing,
+            origin: [x0, y0],
+            sample_step,
+            astar: AStar::default(),
+        }
+    }
+
+    /// Indices of the nodes within `radius` of `p`.
+    pub fn nodes_near(&self, p: [f64; 2], radius: f64) -> impl Iterator<Item = usize> + '_ {
+        let (nx, ny) = self.grid;
+        // A node is at most half a spacing (jitter) from its grid cell's centre.
+        let reach = (radius / self.spacing).ceil() as isize + 1;
+        let cx = ((p[0] - self.origin[0]) / self.spacing).floor() as isize;
+        let cy = ((p[1] - self.origin[1]) / self.spacing).floor() as isize;
+        let (x0, x1) = ((cx - reach).max(0), (cx + reach).min(nx as isize - 1));
+        let (y0, y1) = ((cy - reach).max(0), (cy + reach).min(ny as isize - 1));
+        (y0..=y1).flat_map(move |y| (x0..=x1).map(move |x| y as usize * nx + x as usize)).filter(move |&i| {
+            let q = self.nodes[i];
+            (q[0] - p[0]).hypot(q[1] - p[1]) < radius
+        })
     }
 
     /// Recomputes `d_min(e)` from `distance` for the edges whose bounding box meets `region`
@@ -180,7 +235,11 @@ impl Roadmap {
             {
                 continue;
             }
-            self.edge_min_distance[e] = segment_min_distance(distance, a, b, self.sample_step);
+            let cells = &self.edge_cells[self.edge_cell_start[e]..self.edge_cell_start[e + 1]];
+            self.edge_min_distance[e] = cells
+                .iter()
+                .map(|&c| if c == u32::MAX { 0.0 } else { distance.cells[c as usize] })
+                .fold(f64::INFINITY, f64::min);
         }
     }
 
@@ -217,13 +276,7 @@ impl Roadmap {
             link_cost(distance, p, q, d_p, d_q, rules, self.sample_step)
         };
         let (d_start, d_goal) = (distance.at(start).unwrap_or(0.0), distance.at(goal).unwrap_or(0.0));
-        let near = |p: [f64; 2]| {
-            self.nodes
-                .iter()
-                .enumerate()
-                .filter(move |(_, q)| (q[0] - p[0]).hypot(q[1] - p[1]) < rules.link_radius)
-                .map(|(i, _)| i)
-        };
+        let near = |p: [f64; 2]| self.nodes_near(p, rules.link_radius);
         let start_links: Vec<(usize, f64)> = near(start)
             .filter_map(|i| link(start, self.nodes[i], Some(d_start), None).map(|w| (i, w)))
             .collect();

@@ -208,7 +208,8 @@ impl Controller {
                 if gap < c.dynamic_margin {
                     return None;
                 }
-                let centre = (pose.x - predicted[0]).hypot(pose.y - predicted[1]);
+                let (dx, dy) = (pose.x - predicted[0], pose.y - predicted[1]);
+                let centre = (dx * dx + dy * dy).sqrt();
                 d_dyn = d_dyn.min(centre - o.radius - c.r_eff);
             }
         }
@@ -218,8 +219,8 @@ impl Controller {
     /// Whether the footprint moving under `u` touches the static map at any time in `[t0, t1]`.
     ///
     /// No footprint point moves faster than `|v| + |ω|·R` (`R` the circumscribed radius), so
-    /// when the distance field at the pose at `t1` exceeds `R` plus that motion plus a cell
-    /// diagonal the whole interval is free. Otherwise the interval is split into sub-steps of at
+    /// when the footprint at `t1` grown by that much motion is clear by the distance field, the
+    /// whole interval is free. Otherwise the interval is split into sub-steps of at
     /// most `collision_step` metres of point motion, and the footprint grown by one sub-step's
     /// motion is tested exactly at each: the grown rectangles cover the swept area.
     pub fn sweep_collides(
@@ -231,11 +232,11 @@ impl Controller {
         t1: f64,
     ) -> bool {
         let r = footprint.circumscribed_radius();
-        let point_speed = u.vx.hypot(u.vy) + u.omega.abs() * r;
+        let point_speed = (u.vx * u.vx + u.vy * u.vy).sqrt() + u.omega.abs() * r;
         let motion = point_speed * (t1 - t0);
         let end = integrate(&s.pose, u, t1);
-        let diagonal = s.occupied.resolution * std::f64::consts::SQRT_2;
-        if s.clearance.at([end.x, end.y]).is_some_and(|d| d > r + motion + diagonal) {
+        // Every footprint point during the interval is within `motion` of where it is at `t1`.
+        if footprint.clear_by_distance(&end, s.clearance, motion) {
             return false;
         }
         let n = (motion / self.config.collision_step).ceil().max(1.0) as usize;
@@ -249,19 +250,18 @@ impl Controller {
 
     /// The paper's objective `J(u)` for a safe command with rollout clearances `d_stat`, `d_dyn`.
     pub fn objective(&self, s: &Situation, u: &Command, d_stat: f64, d_dyn: f64) -> f64 {
+        self.motion_cost(s, u) + self.clearance_cost(d_stat, d_dyn)
+    }
+
+    /// The terms of `J(u)` that need no rollout: tracking, smoothness, speed reward, turning and
+    /// goal alignment. A lower bound of `J(u)`, since the clearance terms are never negative.
+    pub fn motion_cost(&self, s: &Situation, u: &Command) -> f64 {
         let c = &self.config;
-        let norm = |x: f64, y: f64| x.hypot(y);
+        let norm = |x: f64, y: f64| (x * x + y * y).sqrt();
         let speed = norm(u.vx, u.vy);
         let tracking = c.w_v * norm(u.vx - s.desired.v[0], u.vy - s.desired.v[1]);
         let smoothness = c.w_curr * norm(u.vx - s.velocity.vx, u.vy - s.velocity.vy);
         let turning = c.w_omega * (u.omega - s.desired.omega).abs();
-        let j_stat =
-            if d_stat < self.preferred_clearance { c.w_c / (d_stat.max(0.0) + c.eps_c) } else { 0.0 };
-        let j_dyn = if d_dyn < 1.5 * self.preferred_clearance {
-            2.0 * c.w_c / (d_dyn.max(0.0) + c.eps_c)
-        } else {
-            0.0
-        };
         let alignment = if speed > 1e-12 {
             let (sn, cs) = s.pose.yaw.sin_cos();
             let v_hat = [(cs * u.vx - sn * u.vy) / speed, (sn * u.vx + cs * u.vy) / speed];
@@ -270,7 +270,20 @@ impl Controller {
         } else {
             0.0
         };
-        tracking + smoothness - c.w_speed * speed + turning + j_stat + j_dyn + alignment
+        tracking + smoothness - c.w_speed * speed + turning + alignment
+    }
+
+    /// `J_stat(d_stat) + J_dyn(d_dyn)`: the paper's clearance penalties, never negative.
+    pub fn clearance_cost(&self, d_stat: f64, d_dyn: f64) -> f64 {
+        let c = &self.config;
+        let j_stat =
+            if d_stat < self.preferred_clearance { c.w_c / (d_stat.max(0.0) + c.eps_c) } else { 0.0 };
+        let j_dyn = if d_dyn < 1.5 * self.preferred_clearance {
+            2.0 * c.w_c / (d_dyn.max(0.0) + c.eps_c)
+        } else {
+            0.0
+        };
+        j_stat + j_dyn
     }
 
     /// `v_des` and `ω_des` towards `local_goal`: heading-aligned forward motion, slowing within
@@ -305,17 +318,36 @@ impl Controller {
     /// and dynamic obstacles, for a robot wedged where every command towards the goal is unsafe
     /// (or blocked by a person waiting for it).
     pub fn choose(&self, s: &Situation, recovering: bool) -> Decision {
-        let mut best: Option<Decision> = None;
-        for u in self.candidates(&s.velocity) {
+        let candidates = self.candidates(&s.velocity);
+        // Candidates in order of their rollout-free lower bound on `J`: once that bound exceeds
+        // the best full `J` found, no later candidate can win, so their rollouts are skipped.
+        // Ties on `J` go to the earlier candidate, as without the ordering.
+        let mut order: Vec<(f64, usize)> = candidates
+            .iter()
+            .enumerate()
+            .map(|(i, u)| (if recovering { f64::NEG_INFINITY } else { self.motion_cost(s, u) }, i))
+            .collect();
+        order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut best: Option<(Decision, usize)> = None;
+        for (bound, i) in order {
+            if best.as_ref().is_some_and(|(b, _)| bound > b.cost) {
+                break;
+            }
+            let u = candidates[i];
             if self.violates_vo(&s.pose, &u, s.obstacles) {
                 continue;
             }
             let Some((d_stat, d_dyn)) = self.rollout(s, &u) else { continue };
-            let cost = if recovering { -d_stat.min(d_dyn) } else { self.objective(s, &u, d_stat, d_dyn) };
-            if best.is_none_or(|b| cost < b.cost) {
-                best = Some(Decision { command: u, cost, fallback: false });
+            let cost =
+                if recovering { -d_stat.min(d_dyn) } else { bound + self.clearance_cost(d_stat, d_dyn) };
+            if best.as_ref().is_none_or(|(b, j)| cost < b.cost || (cost == b.cost && i < *j)) {
+                best = Some((Decision { command: u, cost, fallback: false }, i));
             }
         }
-        best.unwrap_or(Decision { command: self.brake(&s.velocity), cost: f64::INFINITY, fallback: true })
+        best.map(|(d, _)| d).unwrap_or(Decision {
+            command: self.brake(&s.velocity),
+            cost: f64::INFINITY,
+            fallback: true,
+        })
     }
 }
