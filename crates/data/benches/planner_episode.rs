@@ -86,6 +86,7 @@ fn tour(planner: &PlannerMap) -> (usize, usize, Profile) {
         profile.roadmap += p.roadmap;
         profile.astar += p.astar;
         profile.vo += p.vo;
+        profile.local_goal += p.local_goal;
     }
     (steps, reached, profile)
 }
@@ -98,7 +99,7 @@ fn planner_episode(c: &mut Criterion) {
         |d: Duration| format!("{:.1} ms ({:.0} %)", d.as_secs_f64() * 1e3, 100.0 * d.as_secs_f64() / total);
     println!(
         "tour: {steps} steps, {reached} goals reached; setup: distance field {:.2} ms, roadmap sampling {:.2} ms \
-         ({} nodes, {} edges); per tour: distance field {}, roadmap {}, A* {}, VO {}",
+         ({} nodes, {} edges); per tour: distance field {}, roadmap {}, A* {}, VO {} (local goals {})",
         planner.setup.0.as_secs_f64() * 1e3,
         planner.setup.1.as_secs_f64() * 1e3,
         planner.roadmap.nodes.len(),
@@ -107,6 +108,7 @@ fn planner_episode(c: &mut Criterion) {
         share(p.roadmap),
         share(p.astar),
         share(p.vo),
+        share(p.local_goal),
     );
     let mut group = c.benchmark_group("planner");
     group.sample_size(10);

@@ -101,7 +101,7 @@ impl Default for KnownMapConfig {
     fn default() -> Self {
         Self {
             field: ReceptiveField { x_min: -2.0, x_max: 4.0, y_min: -2.0, y_max: 2.0 },
-            rays: 540,
+            rays: 360,
             replan_every: 10,
         }
     }
@@ -119,7 +119,8 @@ pub struct ControllerConfig {
     pub t_look: f64,
     /// Time between rollout checks, seconds.
     pub rollout_step: f64,
-    /// Near obstacles the footprint's sweep is checked every this many metres of motion.
+    /// Near obstacles the footprint's sweep is checked exactly on pieces of at most twice this
+    /// many metres of motion (and the footprint grown by it).
     pub collision_step: f64,
     /// Candidate values per axis of the dynamic window.
     pub samples_v: usize,

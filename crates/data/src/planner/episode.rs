@@ -18,6 +18,10 @@ use super::vo::{Controller, Decision, Situation, integrate};
 use crate::pose::{Pose2, wrap_angle};
 use crate::rng::Rng;
 
+/// Observations are skipped while the robot is within this many metres (and radians) of the
+/// pose of the previous one.
+const SAME_VIEW: f64 = 0.05;
+
 /// Spacing of the points of the A* path searched for local goals, metres.
 const GUIDE_SPACING: f64 = 0.2;
 
@@ -86,6 +90,8 @@ pub struct Profile {
     pub astar: Duration,
     /// Local goals and the controller.
     pub vo: Duration,
+    /// The local-goal part of `vo`.
+    pub local_goal: Duration,
 }
 
 /// An executed episode.
@@ -227,6 +233,7 @@ impl PlannerMap {
         let mut guide = Guide::new(vec![[start.x, start.y], goal]);
         let mut following = false;
         let mut recover_until = 0;
+        let mut observed_from = None;
         let mut local_index = 0;
         let (mut best_distance, mut best_time) = (f64::INFINITY, 0.0);
         for step in 0..config.episode.max_steps {
@@ -243,7 +250,12 @@ impl PlannerMap {
                 break;
             }
             if step % config.known_map.replan_every == 0 {
-                if knowledge == Knowledge::Observed {
+                // An observation from (almost) the pose of the last one adds nothing.
+                let moved = observed_from.is_none_or(|o: Pose2| {
+                    o.distance(&pose) > SAME_VIEW || wrap_angle(o.yaw - pose.yaw).abs() > SAME_VIEW
+                });
+                if knowledge == Knowledge::Observed && moved {
+                    observed_from = Some(pose);
                     let t = Instant::now();
                     known.observe(&pose, &self.occupied, &config.known_map.field, config.known_map.rays);
                     let changed = known.take_changed();
@@ -300,6 +312,7 @@ impl PlannerMap {
                 Knowledge::Privileged => &self.clearance,
             };
             let t = Instant::now();
+            let t_goal = Instant::now();
             local_index = local_goal(
                 &guide.dense,
                 local_index,
@@ -308,6 +321,7 @@ impl PlannerMap {
                 c.local_goal_range,
                 c.line_of_sight_clearance,
             );
+            profile.local_goal += t_goal.elapsed();
             let desired = controller.desired(&pose, &velocity, guide.dense[local_index], goal);
             let situation = Situation {
                 pose,

@@ -4,6 +4,33 @@
 use super::map2::Map2;
 use crate::pose::Pose2;
 
+/// A pose with its rotation's sine and cosine computed once, for repeated frame changes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    pub x: f64,
+    pub y: f64,
+    pub sin: f64,
+    pub cos: f64,
+}
+
+impl Placement {
+    pub fn new(pose: &Pose2) -> Self {
+        let (sin, cos) = pose.yaw.sin_cos();
+        Self { x: pose.x, y: pose.y, sin, cos }
+    }
+
+    /// Robot-frame point to world.
+    pub fn to_world(&self, [bx, by]: [f64; 2]) -> [f64; 2] {
+        [self.x + self.cos * bx - self.sin * by, self.y + self.sin * bx + self.cos * by]
+    }
+
+    /// World point to robot frame.
+    pub fn to_body(&self, [px, py]: [f64; 2]) -> [f64; 2] {
+        let (dx, dy) = (px - self.x, py - self.y);
+        [self.cos * dx + self.sin * dy, -self.sin * dx + self.cos * dy]
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Footprint {
     /// Length along the robot's x axis, metres.
@@ -31,7 +58,12 @@ impl Footprint {
 
     /// Distance from the rectangle at `pose` to world point `p` (0 inside).
     pub fn distance_to_point(&self, pose: &Pose2, p: [f64; 2]) -> f64 {
-        let [bx, by] = pose.inverse_transform_point(p);
+        self.distance_to_point_at(&Placement::new(pose), p)
+    }
+
+    /// [`Footprint::distance_to_point`] with the pose's rotation computed once.
+    pub fn distance_to_point_at(&self, at: &Placement, p: [f64; 2]) -> f64 {
+        let [bx, by] = at.to_body(p);
         let dx = (bx.abs() - self.length / 2.0).max(0.0);
         let dy = (by.abs() - self.width / 2.0).max(0.0);
         (dx * dx + dy * dy).sqrt()
@@ -49,18 +81,13 @@ impl Footprint {
     /// Whether every point within `margin` of the rectangle at `pose` is provably free, from the
     /// distance field alone: each covering disc (grown by `margin`) is farther from every
     /// obstacle cell than the distance field's cell-centre error (one cell diagonal).
-    pub fn clear_by_distance(&self, pose: &Pose2, clearance: &Map2<f64>, margin: f64) -> bool {
+    pub fn clear_by_distance(&self, at: &Placement, clearance: &Map2<f64>, margin: f64) -> bool {
         let diagonal = clearance.resolution * std::f64::consts::SQRT_2;
-        if clearance.at([pose.x, pose.y]).is_some_and(|d| d > self.circumscribed_radius() + margin + diagonal)
-        {
+        if clearance.at([at.x, at.y]).is_some_and(|d| d > self.circumscribed_radius() + margin + diagonal) {
             return true;
         }
         let (centres, radius) = self.cover();
-        let (s, c) = pose.yaw.sin_cos();
-        centres.iter().all(|&[bx, by]| {
-            let p = [pose.x + c * bx - s * by, pose.y + s * bx + c * by];
-            clearance.at(p).is_some_and(|d| d > radius + margin + diagonal)
-        })
+        centres.iter().all(|&c| clearance.at(at.to_world(c)).is_some_and(|d| d > radius + margin + diagonal))
     }
 
     /// Whether the rectangle at `pose` overlaps an occupied cell of `occupied` or leaves the
@@ -72,7 +99,7 @@ impl Footprint {
         if corners.iter().any(|c| c[0] < x0 || c[1] < y0 || c[0] >= x1 || c[1] >= y1) {
             return true;
         }
-        if self.clear_by_distance(pose, clearance, 0.0) {
+        if self.clear_by_distance(&Placement::new(pose), clearance, 0.0) {
             return false;
         }
         self.bounding_cells(pose, occupied, 0.0)

@@ -85,13 +85,14 @@ impl KnownMap {
     ) -> usize {
         let Some(start) = truth.cell_of([pose.x, pose.y]) else { return 0 };
         let r = truth.resolution;
+        let (sin_yaw, cos_yaw) = pose.yaw.sin_cos();
         let mut added = 0;
         for i in 0..rays {
             let angle = i as f64 * std::f64::consts::TAU / rays as f64;
             let (s, c) = angle.sin_cos();
             let reach = field.reach(c, s);
-            let (ws, wc) = (pose.yaw + angle).sin_cos();
-            added += self.cast(truth, [pose.x, pose.y], start, [wc, ws], reach, r);
+            let world = [cos_yaw * c - sin_yaw * s, sin_yaw * c + cos_yaw * s];
+            added += self.cast(truth, [pose.x, pose.y], start, world, reach, r);
         }
         added
     }

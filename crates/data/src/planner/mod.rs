@@ -31,7 +31,7 @@ pub use config::{
 pub use crowd::{Crowd, MovingDisc, Walker, Walkers};
 pub use distance::{CappedDistance, clearance, dt1d, edt};
 pub use episode::{GuidePath, Knowledge, Outcome, PlannedEpisode, PlannerMap, Profile};
-pub use footprint::Footprint;
+pub use footprint::{Footprint, Placement};
 pub use known::{Cell, KnownMap, ReceptiveField};
 pub use map2::{Map2, traversability};
 pub use roadmap::{

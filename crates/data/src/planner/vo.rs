@@ -4,7 +4,7 @@
 
 use super::config::{ControllerConfig, Drive, RobotConfig};
 use super::crowd::MovingDisc;
-use super::footprint::Footprint;
+use super::footprint::{Footprint, Placement};
 use super::map2::Map2;
 use crate::pose::{Pose2, wrap_angle};
 
@@ -168,13 +168,20 @@ impl Controller {
 
     /// Whether `u` violates a truncated VO of any footprint corner against any obstacle.
     pub fn violates_vo(&self, pose: &Pose2, u: &Command, obstacles: &[MovingDisc]) -> bool {
-        let footprint = self.footprint();
-        let corners = footprint.corners_body();
+        if obstacles.is_empty() {
+            return false;
+        }
+        let at = Placement::new(pose);
+        let corners = self.footprint().corners_body().map(|r| {
+            let world = at.to_world(r);
+            (world, [world[0] - at.x, world[1] - at.y])
+        });
+        let v = [at.cos * u.vx - at.sin * u.vy, at.sin * u.vx + at.cos * u.vy];
         obstacles.iter().any(|o| {
             let radius = o.radius + self.config.dynamic_margin;
-            corners.iter().any(|&r| {
-                let pc = pose.transform_point(r);
-                let vc = point_velocity(pose.yaw, u, r);
+            corners.iter().any(|&(pc, r)| {
+                // v^c = R(yaw)[vx, vy]ᵀ + ω × r^c, with r^c already in the world frame.
+                let vc = [v[0] - u.omega * r[1], v[1] + u.omega * r[0]];
                 let p = [o.position[0] - pc[0], o.position[1] - pc[1]];
                 let w = [vc[0] - o.velocity[0], vc[1] - o.velocity[1]];
                 in_truncated_vo(p, w, radius, self.config.t_vo)
@@ -194,6 +201,7 @@ impl Controller {
         for k in 1..=steps {
             let t = (k as f64 * c.rollout_step).min(c.t_look);
             let pose = integrate(&s.pose, u, t);
+            let at = Placement::new(&pose);
             if self.sweep_collides(s, u, &footprint, previous, t) {
                 return None;
             }
@@ -202,8 +210,8 @@ impl Controller {
             for o in s.obstacles {
                 let predicted = o.predict(t);
                 let gap = footprint
-                    .distance_to_point(&pose, predicted)
-                    .min(footprint.distance_to_point(&pose, o.position))
+                    .distance_to_point_at(&at, predicted)
+                    .min(footprint.distance_to_point_at(&at, o.position))
                     - o.radius;
                 if gap < c.dynamic_margin {
                     return None;
@@ -219,33 +227,26 @@ impl Controller {
     /// Whether the footprint moving under `u` touches the static map at any time in `[t0, t1]`.
     ///
     /// No footprint point moves faster than `|v| + |ω|·R` (`R` the circumscribed radius), so
-    /// when the footprint at `t1` grown by that much motion is clear by the distance field, the
-    /// whole interval is free. Otherwise the interval is split into sub-steps of at
-    /// most `collision_step` metres of point motion, and the footprint grown by one sub-step's
-    /// motion is tested exactly at each: the grown rectangles cover the swept area.
-    pub fn sweep_collides(
-        &self,
-        s: &Situation,
-        u: &Command,
-        footprint: &Footprint,
-        t0: f64,
-        t1: f64,
-    ) -> bool {
+    /// during the interval every point stays within half the interval's motion of where it is at
+    /// the middle time. If the footprint at the middle, grown by that much, is clear by the
+    /// distance field, the interval is free. Otherwise the interval is halved until the grown
+    /// footprint is within `collision_step` of the true one, and that grown footprint is tested
+    /// cell by cell: the grown rectangles cover the swept area.
+    pub fn sweep_collides(&self, s: &Situation, u: &Command, footprint: &Footprint, t0: f64, t1: f64) -> bool {
         let r = footprint.circumscribed_radius();
         let point_speed = (u.vx * u.vx + u.vy * u.vy).sqrt() + u.omega.abs() * r;
-        let motion = point_speed * (t1 - t0);
-        let end = integrate(&s.pose, u, t1);
-        // Every footprint point during the interval is within `motion` of where it is at `t1`.
-        if footprint.clear_by_distance(&end, s.clearance, motion) {
+        let half_motion = point_speed * (t1 - t0) / 2.0;
+        let middle = integrate(&s.pose, u, (t0 + t1) / 2.0);
+        if footprint.clear_by_distance(&Placement::new(&middle), s.clearance, half_motion) {
             return false;
         }
-        let n = (motion / self.config.collision_step).ceil().max(1.0) as usize;
-        let grow = motion / n as f64;
-        let grown = Footprint { length: footprint.length + 2.0 * grow, width: footprint.width + 2.0 * grow };
-        (1..=n).any(|j| {
-            let pose = integrate(&s.pose, u, t0 + (t1 - t0) * j as f64 / n as f64);
-            grown.collides(&pose, s.occupied, s.clearance)
-        })
+        if half_motion <= self.config.collision_step {
+            let grown =
+                Footprint { length: footprint.length + 2.0 * half_motion, width: footprint.width + 2.0 * half_motion };
+            return grown.collides(&middle, s.occupied, s.clearance);
+        }
+        let tm = (t0 + t1) / 2.0;
+        self.sweep_collides(s, u, footprint, t0, tm) || self.sweep_collides(s, u, footprint, tm, t1)
     }
 
     /// The paper's objective `J(u)` for a safe command with rollout clearances `d_stat`, `d_dyn`.
