@@ -143,6 +143,9 @@ pub struct ControllerConfig {
     pub dynamic_margin: f64,
     /// Heading error above which the robot turns in place (`v_des = 0`), radians.
     pub turn_in_place_angle: f64,
+    /// A goal with a heading error beyond this (radians) is "behind": the robot keeps turning
+    /// the way it already turns, so the sign of a ±π error cannot flip the turn every step.
+    pub behind_angle: f64,
     /// `ω_des = gain · heading error`, 1/s.
     pub heading_gain: f64,
     /// `v_des` falls linearly to zero over this distance to the final goal, metres.
@@ -175,6 +178,7 @@ impl Default for ControllerConfig {
             r_eff: 0.175,
             dynamic_margin: 0.2,
             turn_in_place_angle: 1.0,
+            behind_angle: 2.6,
             heading_gain: 1.5,
             slowdown_distance: 1.0,
             local_goal_range: 3.0,
@@ -202,6 +206,46 @@ impl Default for EpisodeConfig {
     }
 }
 
+/// What this project adds to the paper's planner so that episodes in cluttered, crowded scenes
+/// finish: route commitment, planning around people who stopped, and backing out of corners.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FollowingConfig {
+    /// Spacing of the points of the A* path searched for local goals, metres.
+    pub guide_spacing: f64,
+    /// A new A* route replaces the one being followed only if it is cheaper by this much
+    /// (cost, metres), or if the old one became unusable.
+    pub route_hysteresis: f64,
+    /// Below this speed (m/s) a pedestrian in view counts as standing and blocks the roadmap.
+    pub standing_speed: f64,
+    /// Observations are skipped while the robot is within this many metres (and radians) of the
+    /// pose of the previous one: they would add nothing.
+    pub same_view: f64,
+    /// A robot that moved less than `wedged_distance` metres and turned less than `wedged_turn`
+    /// radians over the last `wedged_steps` control steps is wedged: for `recovery_steps` steps
+    /// it takes the safe command that gains the most clearance (the paper's objective has no
+    /// term that backs a robot out of a corner).
+    pub wedged_steps: usize,
+    pub wedged_distance: f64,
+    pub wedged_turn: f64,
+    pub recovery_steps: usize,
+}
+
+impl Default for FollowingConfig {
+    fn default() -> Self {
+        Self {
+            guide_spacing: 0.2,
+            route_hysteresis: 0.5,
+            standing_speed: 0.1,
+            same_view: 0.05,
+            wedged_steps: 30,
+            wedged_distance: 0.1,
+            wedged_turn: 0.3,
+            recovery_steps: 10,
+        }
+    }
+}
+
 /// Every constant of the A*+VO planner.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -214,6 +258,7 @@ pub struct PlannerConfig {
     pub roadmap: RoadmapConfig,
     pub known_map: KnownMapConfig,
     pub controller: ControllerConfig,
+    pub following: FollowingConfig,
     pub episode: EpisodeConfig,
 }
 
@@ -226,6 +271,7 @@ impl Default for PlannerConfig {
             roadmap: RoadmapConfig::default(),
             known_map: KnownMapConfig::default(),
             controller: ControllerConfig::default(),
+            following: FollowingConfig::default(),
             episode: EpisodeConfig::default(),
         }
     }
@@ -290,6 +336,7 @@ impl Validate for PlannerConfig {
             ("slowdown_distance", c.slowdown_distance),
             ("local_goal_range", c.local_goal_range),
             ("turn_in_place_angle", c.turn_in_place_angle),
+            ("behind_angle", c.behind_angle),
         ] {
             require_positive(key, v).map_err(|e| e.within("controller"))?;
         }
@@ -314,6 +361,19 @@ impl Validate for PlannerConfig {
         require_count("controller.samples_v", c.samples_v)?;
         require_count("controller.samples_lateral", c.samples_lateral)?;
         require_count("controller.samples_yaw", c.samples_yaw)?;
+        let f = &self.following;
+        for (key, v) in [
+            ("guide_spacing", f.guide_spacing),
+            ("route_hysteresis", f.route_hysteresis),
+            ("standing_speed", f.standing_speed),
+            ("same_view", f.same_view),
+            ("wedged_distance", f.wedged_distance),
+            ("wedged_turn", f.wedged_turn),
+        ] {
+            require_positive(key, v).map_err(|e| e.within("following"))?;
+        }
+        require_count("following.wedged_steps", f.wedged_steps)?;
+        require_count("following.recovery_steps", f.recovery_steps)?;
         let e = &self.episode;
         require_count("episode.max_steps", e.max_steps)?;
         require_positive("episode.goal_tolerance", e.goal_tolerance)?;

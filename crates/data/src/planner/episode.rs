@@ -18,29 +18,6 @@ use super::vo::{Controller, Decision, Situation, integrate};
 use crate::pose::{Pose2, wrap_angle};
 use crate::rng::Rng;
 
-/// Observations are skipped while the robot is within this many metres (and radians) of the
-/// pose of the previous one.
-const SAME_VIEW: f64 = 0.05;
-
-/// Spacing of the points of the A* path searched for local goals, metres.
-const GUIDE_SPACING: f64 = 0.2;
-
-/// A robot whose position moved less than `WEDGED_DISTANCE` metres and whose heading changed by
-/// less than `WEDGED_TURN` radians over the last `WEDGED_STEPS` control steps is wedged: for `RECOVERY_STEPS` steps it
-/// takes the safe command that gains the most clearance. (An addition to the paper's controller,
-/// whose objective has no term that backs a robot out of a corner.)
-const WEDGED_STEPS: usize = 30;
-const WEDGED_DISTANCE: f64 = 0.1;
-const WEDGED_TURN: f64 = 0.3;
-const RECOVERY_STEPS: usize = 10;
-
-/// A new A* route replaces the one being followed only if it is cheaper by this much (metres of
-/// cost), or if the old one became unusable.
-const GUIDE_HYSTERESIS: f64 = 0.5;
-
-/// Below this speed (m/s) a pedestrian in view counts as standing, and A* plans around it.
-const STANDING_SPEED: f64 = 0.1;
-
 /// A scene prepared for planning: the true traversability map, its distance field and the
 /// roadmap's nodes and edges. Shared by all episodes in the scene.
 #[derive(Debug, Clone)]
@@ -230,7 +207,8 @@ impl PlannerMap {
             min_dynamic_clearance: f64::INFINITY,
             profile: Profile::default(),
         };
-        let mut guide = Guide::new(vec![[start.x, start.y], goal]);
+        let f = &config.following;
+        let mut guide = Guide::new(vec![[start.x, start.y], goal], f.guide_spacing);
         let mut following = false;
         let mut recover_until = 0;
         let mut observed_from = None;
@@ -252,7 +230,7 @@ impl PlannerMap {
             if step % config.known_map.replan_every == 0 {
                 // An observation from (almost) the pose of the last one adds nothing.
                 let moved = observed_from.is_none_or(|o: Pose2| {
-                    o.distance(&pose) > SAME_VIEW || wrap_angle(o.yaw - pose.yaw).abs() > SAME_VIEW
+                    o.distance(&pose) > f.same_view || wrap_angle(o.yaw - pose.yaw).abs() > f.same_view
                 });
                 if knowledge == Knowledge::Observed && moved {
                     observed_from = Some(pose);
@@ -277,7 +255,7 @@ impl PlannerMap {
                 let blocked: Vec<([f64; 2], f64)> = crowd
                     .obstacles()
                     .iter()
-                    .filter(|o| o.velocity[0].hypot(o.velocity[1]) < STANDING_SPEED)
+                    .filter(|o| o.velocity[0].hypot(o.velocity[1]) < f.standing_speed)
                     .filter(|o| footprint.distance_to_point(&pose, o.position) < c.local_goal_range)
                     .map(|o| (o.position, o.radius + c.dynamic_margin + rules.clearance))
                     .collect();
@@ -298,8 +276,8 @@ impl PlannerMap {
                             )
                         })
                         .flatten();
-                    if current.is_none_or(|old| cost < old - GUIDE_HYSTERESIS) {
-                        guide = Guide::new(waypoints.clone());
+                    if current.is_none_or(|old| cost < old - f.route_hysteresis) {
+                        guide = Guide::new(waypoints.clone(), f.guide_spacing);
                         episode.guides.push(GuidePath { step, waypoints, cost });
                         local_index = 0;
                         following = true;
@@ -331,12 +309,12 @@ impl PlannerMap {
                 obstacles: crowd.obstacles(),
                 desired,
             };
-            // Wedged: hardly moved or turned over the last `WEDGED_STEPS` steps.
-            if step >= WEDGED_STEPS && recover_until <= step {
-                let then = episode.poses[step - WEDGED_STEPS];
+            // Wedged: hardly moved or turned over the last `wedged_steps` steps.
+            if step >= f.wedged_steps && recover_until <= step {
+                let then = episode.poses[step - f.wedged_steps];
                 let turned = wrap_angle(pose.yaw - then.yaw).abs();
-                if then.distance(&pose) < WEDGED_DISTANCE && turned < WEDGED_TURN {
-                    recover_until = step + RECOVERY_STEPS;
+                if then.distance(&pose) < f.wedged_distance && turned < f.wedged_turn {
+                    recover_until = step + f.recovery_steps;
                     episode.recoveries += 1;
                 }
             }
@@ -370,7 +348,7 @@ impl PlannerMap {
 }
 
 /// The A* path being followed: its waypoints, and the same path with points every
-/// `GUIDE_SPACING` metres, searched for local goals.
+/// `spacing` metres, searched for local goals.
 struct Guide {
     waypoints: Vec<[f64; 2]>,
     dense: Vec<[f64; 2]>,
@@ -379,10 +357,10 @@ struct Guide {
 }
 
 impl Guide {
-    fn new(waypoints: Vec<[f64; 2]>) -> Self {
+    fn new(waypoints: Vec<[f64; 2]>, spacing: f64) -> Self {
         let (mut dense, mut segment) = (vec![waypoints[0]], vec![0]);
         for (s, w) in waypoints.windows(2).enumerate() {
-            let n = ((w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / GUIDE_SPACING).ceil().max(1.0) as usize;
+            let n = ((w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / spacing).ceil().max(1.0) as usize;
             for k in 1..=n {
                 let f = k as f64 / n as f64;
                 dense.push([w[0][0] + f * (w[1][0] - w[0][0]), w[0][1] + f * (w[1][1] - w[0][1])]);

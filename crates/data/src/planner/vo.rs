@@ -8,9 +8,6 @@ use super::footprint::{Footprint, Placement};
 use super::map2::Map2;
 use crate::pose::{Pose2, wrap_angle};
 
-/// Heading errors beyond this (radians) count as "behind" for keeping the turning direction.
-const BEHIND: f64 = 2.6;
-
 /// A velocity command in the robot frame: `vx` forward and `vy` left in m/s, `omega` in rad/s.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Command {
@@ -232,7 +229,14 @@ impl Controller {
     /// distance field, the interval is free. Otherwise the interval is halved until the grown
     /// footprint is within `collision_step` of the true one, and that grown footprint is tested
     /// cell by cell: the grown rectangles cover the swept area.
-    pub fn sweep_collides(&self, s: &Situation, u: &Command, footprint: &Footprint, t0: f64, t1: f64) -> bool {
+    pub fn sweep_collides(
+        &self,
+        s: &Situation,
+        u: &Command,
+        footprint: &Footprint,
+        t0: f64,
+        t1: f64,
+    ) -> bool {
         let r = footprint.circumscribed_radius();
         let point_speed = (u.vx * u.vx + u.vy * u.vy).sqrt() + u.omega.abs() * r;
         let half_motion = point_speed * (t1 - t0) / 2.0;
@@ -241,8 +245,10 @@ impl Controller {
             return false;
         }
         if half_motion <= self.config.collision_step {
-            let grown =
-                Footprint { length: footprint.length + 2.0 * half_motion, width: footprint.width + 2.0 * half_motion };
+            let grown = Footprint {
+                length: footprint.length + 2.0 * half_motion,
+                width: footprint.width + 2.0 * half_motion,
+            };
             return grown.collides(&middle, s.occupied, s.clearance);
         }
         let tm = (t0 + t1) / 2.0;
@@ -302,10 +308,10 @@ impl Controller {
         let distance = dx.hypot(dy);
         let goal_direction = if distance > 1e-9 { [dx / distance, dy / distance] } else { [0.0, 0.0] };
         let mut error = if distance > 1e-9 { wrap_angle(dy.atan2(dx) - pose.yaw) } else { 0.0 };
-        if error.abs() > BEHIND && velocity.omega.abs() > 1e-9 {
+        let c = &self.config;
+        if error.abs() > c.behind_angle && velocity.omega.abs() > 1e-9 {
             error = error.abs() * velocity.omega.signum();
         }
-        let c = &self.config;
         let to_goal = (final_goal[0] - pose.x).hypot(final_goal[1] - pose.y);
         let speed = self.robot.max_speed * (to_goal / c.slowdown_distance).min(1.0);
         let v = if error.abs() > c.turn_in_place_angle { [0.0, 0.0] } else { [speed, 0.0] };
