@@ -53,16 +53,7 @@ fn flat() -> Map2<bool> {
 }
 
 fn walkers() -> Walkers {
-    let walker = |path: Vec<[f64; 2]>, speed: f64| Walker {
-        path,
-        speed,
-        radius: 0.25,
-        yield_distance: 0.4,
-        progress: 0.0,
-        direction: 1.0,
-        patience: 3.0,
-        waited: 0.0,
-    };
+    let walker = |path: Vec<[f64; 2]>, speed: f64| Walker::new(path, speed, 0.25, 0.4, 3.0);
     Walkers::new(vec![walker(vec![[7.0, 3.0], [11.0, 3.0]], 0.6), walker(vec![[1.0, 6.0], [5.0, 6.0]], 0.5)])
 }
 

@@ -81,16 +81,7 @@ fn case(seed: u64, pedestrians: usize) -> Case {
         let clear = segment_min_distance(&planner.clearance, a, b, 0.025) >= 0.3;
         let away = segment_point_distance(a, b, s) > 1.0 && segment_point_distance(a, b, goal) > 1.0;
         if clear && away {
-            walkers.push(Walker {
-                path: vec![a, b],
-                speed: rng.range(0.3, 0.9),
-                radius: 0.25,
-                yield_distance: 0.4,
-                progress: 0.0,
-                direction: 1.0,
-                patience: 3.0,
-                waited: 0.0,
-            });
+            walkers.push(Walker::new(vec![a, b], rng.range(0.3, 0.9), 0.25, 0.4, 3.0));
         }
     }
     Case { planner, start, goal, crowd: Walkers::new(walkers) }
@@ -333,16 +324,7 @@ fn an_unreachable_goal_ends_stuck_or_timed_out() {
 
 #[test]
 fn walkers_pause_for_the_robot() {
-    let walker = Walker {
-        path: vec![[0.0, 0.0], [4.0, 0.0]],
-        speed: 1.0,
-        radius: 0.25,
-        yield_distance: 0.4,
-        progress: 0.0,
-        direction: 1.0,
-        patience: 100.0,
-        waited: 0.0,
-    };
+    let walker = Walker::new(vec![[0.0, 0.0], [4.0, 0.0]], 1.0, 0.25, 0.4, 100.0);
     let mut crowd = Walkers::new(vec![walker]);
     let footprint = data::planner::Footprint { length: 0.5, width: 0.35 };
     let robot = Pose2::new(2.0, 0.0, 0.0);

@@ -63,6 +63,11 @@ pub struct Walker {
 }
 
 impl Walker {
+    /// A walker at the start of `path`, heading towards its end.
+    pub fn new(path: Vec<[f64; 2]>, speed: f64, radius: f64, yield_distance: f64, patience: f64) -> Self {
+        Self { path, speed, radius, yield_distance, progress: 0.0, direction: 1.0, patience, waited: 0.0 }
+    }
+
     fn length(&self) -> f64 {
         self.path.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum()
     }
