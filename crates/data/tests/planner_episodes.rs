@@ -124,10 +124,18 @@ fn hits_static(map: &Map2<bool>, pose: &Pose2, length: f64, width: f64) -> bool 
     let rect = rectangle(pose, length, width);
     let reach = length.hypot(width) / 2.0 + map.resolution;
     let h = map.resolution / 2.0;
-    (0..map.height).any(|iy| {
-        (0..map.width).any(|ix| {
+    // Cells whose centres lie within `reach` of the pose (outside the map counts as a hit).
+    let index = |v: f64, o: f64| ((v - o) / map.resolution).floor() as isize;
+    let (x0, x1) = (index(pose.x - reach, map.origin[0]), index(pose.x + reach, map.origin[0]));
+    let (y0, y1) = (index(pose.y - reach, map.origin[1]), index(pose.y + reach, map.origin[1]));
+    (y0..=y1).any(|iy| {
+        (x0..=x1).any(|ix| {
+            if ix < 0 || iy < 0 || ix >= map.width as isize || iy >= map.height as isize {
+                return true;
+            }
+            let (ix, iy) = (ix as usize, iy as usize);
             let [cx, cy] = map.center(ix, iy);
-            if !map.get(ix, iy) || (cx - pose.x).hypot(cy - pose.y) > reach {
+            if !map.get(ix, iy) {
                 return false;
             }
             let square = [[cx - h, cy - h], [cx + h, cy - h], [cx + h, cy + h], [cx - h, cy + h]];
@@ -199,7 +207,7 @@ fn check_hard_constraints(planner: &PlannerMap, pose: &Pose2, decision: &Decisio
 
 /// Checks an executed episode; returns (a lower bound on the footprint's gap to static
 /// obstacles, the smallest gap to a pedestrian) seen at the control poses.
-fn check_episode(planner: &PlannerMap, episode: &PlannedEpisode, check_every: usize) -> (f64, f64) {
+fn check_episode(planner: &PlannerMap, episode: &PlannedEpisode) -> (f64, f64) {
     let cfg = &planner.config;
     let (length, width) = (cfg.robot.length, cfg.robot.width);
     let (mut min_ped, mut min_static) = (f64::INFINITY, f64::INFINITY);
@@ -229,7 +237,7 @@ fn check_episode(planner: &PlannerMap, episode: &PlannedEpisode, check_every: us
                 min_static = min_static.min(point_gap(&rect, [cx, cy]) - h * std::f64::consts::SQRT_2);
             }
         }
-        if i % check_every == 0 && !decision.fallback {
+        if !decision.fallback {
             check_hard_constraints(planner, pose, decision, &episode.obstacles[i]);
         }
     }
@@ -247,7 +255,7 @@ fn random_worlds_with_pedestrians_are_safe_and_reach_the_goal() {
         let routable =
             c.planner.privileged_path([c.start.x, c.start.y], c.goal, Some(ROUTE_CLEARANCE)).is_some();
         let episode = c.planner.plan_episode(c.start, c.goal, &mut c.crowd, Knowledge::Observed);
-        let (s, p) = check_episode(&c.planner, &episode, 7);
+        let (s, p) = check_episode(&c.planner, &episode);
         min_static = min_static.min(s).min(episode.min_static_clearance);
         min_ped = min_ped.min(p);
         fallbacks += episode.decisions.iter().filter(|d| d.fallback).count();
@@ -277,13 +285,13 @@ fn privileged_knowledge_also_reaches_and_holonomic_robots_work() {
         }
         let episode = c.planner.plan_episode(c.start, c.goal, &mut c.crowd.clone(), Knowledge::Privileged);
         assert_eq!(episode.outcome, Outcome::Reached);
-        check_episode(&c.planner, &episode, 13);
+        check_episode(&c.planner, &episode);
         let mut config = c.planner.config;
         config.robot.drive = data::planner::Drive::Holonomic;
         let holonomic = PlannerMap::new(c.planner.occupied.clone(), config, seed);
         let episode = holonomic.plan_episode(c.start, c.goal, &mut c.crowd, Knowledge::Observed);
         assert_eq!(episode.outcome, Outcome::Reached);
-        check_episode(&holonomic, &episode, 13);
+        check_episode(&holonomic, &episode);
         assert!(episode.decisions.iter().any(|d| d.command.vy != 0.0), "holonomic commands use v_y");
     }
 }
@@ -319,7 +327,7 @@ fn an_unreachable_goal_ends_stuck_or_timed_out() {
     assert!(planner.privileged_path([c.start.x, c.start.y], g, None).is_none());
     let episode = planner.plan_episode(c.start, g, &mut c.crowd, Knowledge::Observed);
     assert_ne!(episode.outcome, Outcome::Reached);
-    check_episode(&planner, &episode, 17);
+    check_episode(&planner, &episode);
 }
 
 #[test]
