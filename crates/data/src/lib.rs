@@ -13,6 +13,7 @@ pub mod planner;
 pub mod pose;
 pub mod rng;
 pub mod trajectory;
+pub mod world;
 
 pub use camera::{CameraMount, CameraSpec};
 pub use grid::{AxisSpec, GridSpec, Voxel};
