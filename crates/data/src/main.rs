@@ -1,11 +1,20 @@
 //! The `data` command line: dataset tools.
 //!
-//! `data validate DIR` checks a dataset and lists every problem it finds.
+//! * `data generate --config configs/data/tiny.toml --out data/tiny`: procedural scenes to a
+//!   dataset (format v1).
+//! * `data validate DIR`: checks a dataset and lists every problem it finds.
+//! * `data show DIR --episode N --out sheet.png`: a contact sheet of one episode.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use data::generate::{DataConfig, generate};
+
+mod sheet;
 
 #[derive(Parser)]
 #[command(name = "data", about = "span-nav dataset tools", version)]
@@ -16,20 +25,74 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Generate a dataset from procedural scenes.
+    Generate {
+        /// Data config (TOML), e.g. configs/data/tiny.toml.
+        #[arg(long)]
+        config: PathBuf,
+        /// Output directory; must not exist.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Check a dataset (format v1) and report every problem; exits 1 when there is one.
     Validate {
         /// Dataset directory (the one holding manifest.json).
         dir: PathBuf,
     },
+    /// Write a contact sheet of one episode: frames, occupancy from above, the trajectory.
+    Show {
+        dir: PathBuf,
+        /// Episode number (0-based line of episodes.jsonl).
+        #[arg(long, default_value_t = 0)]
+        episode: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 fn main() -> ExitCode {
-    match Cli::parse().command {
-        Command::Validate { dir } => validate(&dir),
+    let result = match Cli::parse().command {
+        Command::Generate { config, out } => run_generate(&config, &out),
+        Command::Validate { dir } => return validate(&dir),
+        Command::Show { dir, episode, out } => sheet::show(&dir, episode, &out),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
     }
 }
 
-fn validate(dir: &std::path::Path) -> ExitCode {
+fn run_generate(config_path: &Path, out: &Path) -> Result<()> {
+    let config: DataConfig = data::config::load_toml(config_path)?;
+    let bar = ProgressBar::new(config.indoor_scenes as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} scenes, {per_sec}, ETA {eta}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message("generating");
+    let start = std::time::Instant::now();
+    let manifest = generate(&config, out, &|n| bar.set_position(n as u64))
+        .with_context(|| format!("generating {} from {}", out.display(), config_path.display()))?;
+    bar.finish_and_clear();
+    let c = manifest.counts;
+    println!(
+        "{}: {} episodes, {} steps, {} frames, {} occupancy samples, {} QA in {:.1} s",
+        out.display(),
+        c.episodes,
+        c.steps,
+        c.frames,
+        c.occupancy_samples,
+        c.qa,
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn validate(dir: &Path) -> ExitCode {
     let problems = data::dataset::validate(dir);
     if problems.is_empty() {
         println!("{}: valid", dir.display());

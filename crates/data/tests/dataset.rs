@@ -85,6 +85,7 @@ fn write(dir: &Path, episodes: usize, steps: usize, shard: u64) -> (Vec<EpisodeR
                 frames,
                 trajectory,
                 occupancy,
+                pedestrians: if s % 3 == 1 { vec![[1.0, 2.0, 0.25]] } else { vec![] },
             });
         }
         let episode = EpisodeRecord {
@@ -301,7 +302,14 @@ fn nan_in_a_trajectory() {
         (0..2).map(|c| writer.write_frame("ep-0", 0, c, &frame(&cameras()[c], 0)).unwrap()).collect();
     let mut trajectory = Trajectory { waypoints: vec![Waypoint::default(); WAYPOINTS] };
     trajectory.waypoints[1].y = f64::NAN;
-    let step = StepRecord { time: 0.0, pose: Pose2::default(), frames, trajectory, occupancy: None };
+    let step = StepRecord {
+        time: 0.0,
+        pose: Pose2::default(),
+        frames,
+        trajectory,
+        occupancy: None,
+        pedestrians: vec![],
+    };
     let episode = EpisodeRecord {
         episode_id: "ep-0".into(),
         scene_id: "s".into(),
@@ -403,6 +411,7 @@ fn writer_rejects_records_that_reference_what_was_not_written() {
         frames: vec!["frames/x/00000_front.png".into()],
         trajectory: Trajectory { waypoints: vec![Waypoint::default(); 2] },
         occupancy: Some(0),
+        pedestrians: vec![],
     };
     let episode = EpisodeRecord {
         episode_id: "ep/../x".into(),

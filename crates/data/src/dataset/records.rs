@@ -34,6 +34,10 @@ pub struct StepRecord {
     pub trajectory: Trajectory,
     /// Occupancy sample index for this step, or `null` when the step has no occupancy label.
     pub occupancy: Option<u64>,
+    /// Dynamic obstacles (pedestrians) at this step, `[x, y, radius]` in the world frame;
+    /// omitted when there are none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pedestrians: Vec<[f64; 3]>,
 }
 
 /// One navigation episode: an instruction and its steps.
@@ -197,6 +201,9 @@ impl EpisodeRecord {
             }
             if let Some(w) = step.trajectory.first_non_finite() {
                 problems.push(format!("{what}: trajectory waypoint {w} is not finite"));
+            }
+            if step.pedestrians.iter().flatten().any(|v| !v.is_finite()) {
+                problems.push(format!("{what}: a pedestrian position is not finite"));
             }
             if let Some(sample) = step.occupancy.filter(|&o| o >= ctx.occupancy_samples) {
                 problems.push(format!(

@@ -1,0 +1,195 @@
+//! `data generate` end to end on a small config: determinism, validity, splits by scene, and
+//! ground truth that is collision-free by an independent check.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+use data::dataset::{Dataset, TaskKind, validate};
+use data::generate::{DataConfig, generate, scene_world, split_of};
+use data::world::traversability_map;
+use data::{CameraMount, CameraSpec, Pose2};
+
+fn small(seed: u64) -> DataConfig {
+    let mut config = DataConfig { seed, indoor_scenes: 3, episodes_per_scene: 2, ..DataConfig::default() };
+    config.indoor.width = 7.0;
+    config.indoor.depth = 6.0;
+    config.pedestrians.indoor_chance = 0.5;
+    config.cameras =
+        vec![CameraSpec::from_hfov("front", 32, 32, 1.5, CameraMount { z: 0.5, ..Default::default() })];
+    config
+}
+
+fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_owned()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                let name = path.strip_prefix(dir).unwrap().to_string_lossy().into_owned();
+                out.insert(name, std::fs::read(&path).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn the_same_seed_gives_the_same_bytes_and_another_seed_another_dataset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b, c) = (tmp.path().join("a"), tmp.path().join("b"), tmp.path().join("c"));
+    generate(&small(3), &a, &|_| {}).unwrap();
+    generate(&small(3), &b, &|_| {}).unwrap();
+    generate(&small(4), &c, &|_| {}).unwrap();
+    let (fa, fb) = (files(&a), files(&b));
+    assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
+    for (name, bytes) in &fa {
+        assert!(bytes == &fb[name], "{name} differs between two runs of the same config");
+    }
+    assert_ne!(fa["episodes.jsonl"], files(&c)["episodes.jsonl"]);
+}
+
+#[test]
+fn generated_data_is_valid_split_by_scene_and_collision_free() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("ds");
+    let config = small(5);
+    let mut calls = Vec::new();
+    let progress = std::sync::Mutex::new(&mut calls);
+    let manifest = generate(&config, &dir, &|n| progress.lock().unwrap().push(n)).unwrap();
+    assert_eq!(calls, vec![1, 2, 3], "progress after each scene");
+    assert!(validate(&dir).is_empty(), "{:?}", validate(&dir));
+    assert!(manifest.counts.episodes >= 4, "most episodes find a reachable goal");
+    assert!(manifest.counts.qa > 0);
+    let dataset = Dataset::open(&dir).unwrap();
+    let episodes: Vec<_> = dataset.episodes().unwrap().map(Result::unwrap).collect();
+    // Splits are by scene, in the configured order.
+    let mut scene_splits: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for e in &episodes {
+        scene_splits.entry(e.scene_id.clone()).or_default().insert(e.split.clone());
+    }
+    for (scene, splits) in &scene_splits {
+        let index: usize = scene.trim_start_matches("indoor-").parse().unwrap();
+        assert_eq!(splits.iter().collect::<Vec<_>>(), vec![split_of(&config, index)], "scene {scene}");
+    }
+    let kinds: BTreeSet<_> = episodes.iter().map(|e| format!("{:?}", e.task)).collect();
+    assert!(kinds.len() == 2 || episodes.len() < 4, "both indoor tasks appear: {kinds:?}");
+    // Independent collision check: the footprint rectangle at every recorded pose and at every
+    // ground-truth waypoint, sampled densely, never enters an occupied traversability cell, and
+    // keeps clear of the pedestrians recorded at that step.
+    let (length, width) = (config.planner.robot.length, config.planner.robot.width);
+    for e in &episodes {
+        let index: usize = e.scene_id.trim_start_matches("indoor-").parse().unwrap();
+        let trav = traversability_map(&scene_world(&config, index), config.planner.z_limit);
+        let hits = |pose: &Pose2| {
+            let n = 12;
+            (0..=n).any(|i| {
+                (0..=n).any(|j| {
+                    let bx = -length / 2.0 + length * i as f64 / n as f64;
+                    let by = -width / 2.0 + width * j as f64 / n as f64;
+                    trav.at(pose.transform_point([bx, by])).unwrap_or(true)
+                })
+            })
+        };
+        for (s, step) in e.steps.iter().enumerate() {
+            assert!(!hits(&step.pose), "{} step {s}: the robot overlaps an obstacle", e.episode_id);
+            for w in step.trajectory.to_world(&step.pose) {
+                assert!(!hits(&w), "{} step {s}: a ground-truth waypoint overlaps an obstacle", e.episode_id);
+            }
+            for &[px, py, r] in &step.pedestrians {
+                let [bx, by] = step.pose.inverse_transform_point([px, py]);
+                let gap = ((bx.abs() - length / 2.0).max(0.0)).hypot((by.abs() - width / 2.0).max(0.0)) - r;
+                assert!(
+                    gap >= config.planner.controller.dynamic_margin - 1e-6,
+                    "{} step {s}: {gap} m from a pedestrian",
+                    e.episode_id
+                );
+            }
+            assert_eq!(step.trajectory.len(), config.trajectory.waypoints);
+            assert!(step.occupancy.is_some());
+        }
+        assert!(!e.instruction.is_empty());
+        if e.task == TaskKind::PointGoal {
+            assert!(e.instruction.contains(" m") || e.instruction.contains("metres"));
+        }
+        // The episode ends at its goal.
+        let last = e.steps.last().unwrap().pose;
+        let goal = e.goal.unwrap();
+        let tail = e.steps.last().unwrap().trajectory.to_world(&last);
+        let end = tail.last().unwrap();
+        assert!((end.x - goal[0]).hypot(end.y - goal[1]) <= config.planner.episode.goal_tolerance + 1e-6);
+    }
+    // Occupancy labels come back and are not empty.
+    let sample = episodes[0].steps[0].occupancy.unwrap();
+    assert!(dataset.occupancy(sample).unwrap().count() > 0);
+}
+
+#[test]
+fn bad_data_configs_are_named_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("bad.toml");
+    std::fs::write(&path, "indoor_scenes = 2\nval_scenes = 1\ntest_scenes = 1\n").unwrap();
+    let err = data::config::load_toml::<DataConfig>(&path).unwrap_err().to_string();
+    assert!(err.contains("bad.toml") && err.contains("test_scenes"), "{err}");
+    std::fs::write(&path, "[indoor]\nwidht = 3.0\n").unwrap();
+    let err = data::config::load_toml::<DataConfig>(&path).unwrap_err().to_string();
+    assert!(err.contains("unknown field `widht`"), "{err}");
+    for name in ["tiny.toml", "standard.toml"] {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/data").join(name);
+        data::config::load_toml::<DataConfig>(&path).unwrap();
+    }
+}
+
+#[test]
+fn the_command_line_generates_validates_and_shows() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = tmp.path().join("mini.toml");
+    std::fs::write(
+        &config,
+        "indoor_scenes = 3\nepisodes_per_scene = 1\n[indoor]\nwidth = 6.0\ndepth = 5.0\n\
+         [[cameras]]\nname = \"front\"\nwidth = 24\nheight = 24\nfx = 12.0\nfy = 12.0\ncx = 12.0\ncy = 12.0\n\
+         mount = { x = 0.0, y = 0.0, z = 0.5, yaw = 0.0, pitch = 0.0 }\n",
+    )
+    .unwrap();
+    let bin = env!("CARGO_BIN_EXE_data");
+    let out = tmp.path().join("ds");
+    let run = |args: &[&std::ffi::OsStr]| std::process::Command::new(bin).args(args).output().unwrap();
+    let generated = run(&[
+        "generate".as_ref(),
+        "--config".as_ref(),
+        config.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert!(generated.status.success(), "{}", String::from_utf8_lossy(&generated.stderr));
+    assert!(String::from_utf8_lossy(&generated.stdout).contains("episodes"));
+    assert!(run(&["validate".as_ref(), out.as_os_str()]).status.success());
+    let sheet = tmp.path().join("sheet.png");
+    let shown = run(&["show".as_ref(), out.as_os_str(), "--out".as_ref(), sheet.as_os_str()]);
+    assert!(shown.status.success(), "{}", String::from_utf8_lossy(&shown.stderr));
+    assert_eq!(image::image_dimensions(&sheet).unwrap(), (128 * 8, 128 * 3 + 8));
+    // Generating over an existing dataset is refused and leaves it untouched.
+    let again = run(&[
+        "generate".as_ref(),
+        "--config".as_ref(),
+        config.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("already exists"));
+    assert!(run(&["validate".as_ref(), out.as_os_str()]).status.success());
+    // A config with an unknown key stops before anything is written.
+    std::fs::write(&config, "scenes = 3\n").unwrap();
+    let other = tmp.path().join("other");
+    let bad = run(&[
+        "generate".as_ref(),
+        "--config".as_ref(),
+        config.as_os_str(),
+        "--out".as_ref(),
+        other.as_os_str(),
+    ]);
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("unknown field `scenes`"));
+    assert!(!other.exists());
+}
