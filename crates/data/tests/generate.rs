@@ -5,14 +5,23 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 use data::dataset::{Dataset, TaskKind, validate};
-use data::generate::{DataConfig, generate, scene_world, split_of};
+use data::generate::{DataConfig, SceneRef, generate, scene_world, split_of};
 use data::world::traversability_map;
 use data::{CameraMount, CameraSpec, Pose2};
 
 fn small(seed: u64) -> DataConfig {
-    let mut config = DataConfig { seed, indoor_scenes: 3, episodes_per_scene: 2, ..DataConfig::default() };
+    let mut config = DataConfig {
+        seed,
+        indoor_scenes: 3,
+        urban_scenes: 3,
+        episodes_per_scene: 2,
+        ..DataConfig::default()
+    };
     config.indoor.width = 7.0;
     config.indoor.depth = 6.0;
+    config.urban.width = 20.0;
+    config.urban.depth = 18.0;
+    config.pedestrians.urban_count = 2;
     config.pedestrians.indoor_chance = 0.5;
     config.cameras =
         vec![CameraSpec::from_hfov("front", 32, 32, 1.5, CameraMount { z: 0.5, ..Default::default() })];
@@ -59,7 +68,7 @@ fn generated_data_is_valid_split_by_scene_and_collision_free() {
     let mut calls = Vec::new();
     let progress = std::sync::Mutex::new(&mut calls);
     let manifest = generate(&config, &dir, &|n| progress.lock().unwrap().push(n)).unwrap();
-    assert_eq!(calls, vec![1, 2, 3], "progress after each scene");
+    assert_eq!(calls, vec![1, 2, 3, 4, 5, 6], "progress after each scene");
     assert!(validate(&dir).is_empty(), "{:?}", validate(&dir));
     assert!(manifest.counts.episodes >= 4, "most episodes find a reachable goal");
     assert!(manifest.counts.qa > 0);
@@ -71,18 +80,20 @@ fn generated_data_is_valid_split_by_scene_and_collision_free() {
         scene_splits.entry(e.scene_id.clone()).or_default().insert(e.split.clone());
     }
     for (scene, splits) in &scene_splits {
-        let index: usize = scene.trim_start_matches("indoor-").parse().unwrap();
-        assert_eq!(splits.iter().collect::<Vec<_>>(), vec![split_of(&config, index)], "scene {scene}");
+        let scene_ref = SceneRef::parse(scene).unwrap();
+        assert_eq!(splits.iter().collect::<Vec<_>>(), vec![split_of(&config, scene_ref)], "scene {scene}");
     }
     let kinds: BTreeSet<_> = episodes.iter().map(|e| format!("{:?}", e.task)).collect();
-    assert!(kinds.len() == 2 || episodes.len() < 4, "both indoor tasks appear: {kinds:?}");
+    assert_eq!(kinds.len(), 3, "point-goal, VLN and urban episodes: {kinds:?}");
     // Independent collision check: the footprint rectangle at every recorded pose and at every
     // ground-truth waypoint, sampled densely, never enters an occupied traversability cell, and
     // keeps clear of the pedestrians recorded at that step.
     let (length, width) = (config.planner.robot.length, config.planner.robot.width);
     for e in &episodes {
-        let index: usize = e.scene_id.trim_start_matches("indoor-").parse().unwrap();
-        let trav = traversability_map(&scene_world(&config, index), config.planner.z_limit);
+        let trav = traversability_map(
+            &scene_world(&config, SceneRef::parse(&e.scene_id).unwrap()),
+            config.planner.z_limit,
+        );
         let hits = |pose: &Pose2| {
             let n = 12;
             (0..=n).any(|i| {
@@ -148,7 +159,7 @@ fn the_command_line_generates_validates_and_shows() {
     let config = tmp.path().join("mini.toml");
     std::fs::write(
         &config,
-        "indoor_scenes = 3\nepisodes_per_scene = 1\n[indoor]\nwidth = 6.0\ndepth = 5.0\n\
+        "indoor_scenes = 3\nurban_scenes = 0\nepisodes_per_scene = 1\n[indoor]\nwidth = 6.0\ndepth = 5.0\n\
          [[cameras]]\nname = \"front\"\nwidth = 24\nheight = 24\nfx = 12.0\nfy = 12.0\ncx = 12.0\ncy = 12.0\n\
          mount = { x = 0.0, y = 0.0, z = 0.5, yaw = 0.0, pitch = 0.0 }\n",
     )

@@ -6,7 +6,7 @@ use crate::camera::{CameraSpec, validate_cameras};
 use crate::config::{Invalid, Validate, require_positive};
 use crate::grid::GridSpec;
 use crate::planner::PlannerConfig;
-use crate::world::IndoorConfig;
+use crate::world::{IndoorConfig, UrbanConfig};
 
 /// How the ground-truth trajectory of a step is sampled from the executed path.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -32,6 +32,8 @@ pub struct PedestrianConfig {
     pub indoor_chance: f64,
     /// Pedestrians in an indoor episode that has them.
     pub indoor_count: usize,
+    /// Pedestrians in every urban episode.
+    pub urban_count: usize,
     /// Walking speed range, m/s.
     pub speed: [f64; 2],
     pub radius: f64,
@@ -40,7 +42,14 @@ pub struct PedestrianConfig {
 
 impl Default for PedestrianConfig {
     fn default() -> Self {
-        Self { indoor_chance: 0.3, indoor_count: 1, speed: [0.4, 0.9], radius: 0.25, height: 1.7 }
+        Self {
+            indoor_chance: 0.3,
+            indoor_count: 1,
+            urban_count: 4,
+            speed: [0.4, 0.9],
+            radius: 0.25,
+            height: 1.7,
+        }
     }
 }
 
@@ -64,8 +73,9 @@ impl Default for TaskMix {
 pub struct DataConfig {
     pub seed: u64,
     pub indoor_scenes: usize,
-    /// The last `test_scenes` scenes form the test split and the `val_scenes` before them the
-    /// validation split; scenes are never shared between splits.
+    pub urban_scenes: usize,
+    /// In each scene family, the last `test_scenes` scenes form the test split and the
+    /// `val_scenes` before them the validation split; scenes are never shared between splits.
     pub val_scenes: usize,
     pub test_scenes: usize,
     pub episodes_per_scene: usize,
@@ -84,6 +94,7 @@ pub struct DataConfig {
     pub grid: GridSpec,
     pub cameras: Vec<CameraSpec>,
     pub indoor: IndoorConfig,
+    pub urban: UrbanConfig,
     pub planner: PlannerConfig,
 }
 
@@ -92,6 +103,7 @@ impl Default for DataConfig {
         Self {
             seed: 7,
             indoor_scenes: 6,
+            urban_scenes: 3,
             val_scenes: 1,
             test_scenes: 1,
             episodes_per_scene: 4,
@@ -106,6 +118,7 @@ impl Default for DataConfig {
             grid: GridSpec::default(),
             cameras: vec![CameraSpec::default()],
             indoor: IndoorConfig::default(),
+            urban: UrbanConfig::default(),
             planner: PlannerConfig::default(),
         }
     }
@@ -158,6 +171,7 @@ impl Validate for DataConfig {
         self.grid.validate().map_err(|e| e.within("grid"))?;
         validate_cameras(&self.cameras)?;
         self.indoor.validate().map_err(|e| e.within("indoor"))?;
+        self.urban.validate().map_err(|e| e.within("urban"))?;
         self.planner.validate().map_err(|e| e.within("planner"))
     }
 }

@@ -47,6 +47,54 @@ pub fn pointgoal_instruction(start: &Pose2, goal: [f64; 2], rng: &mut Rng) -> St
     }
 }
 
+/// Words for a bearing in degrees (counter-clockwise, 0 = ahead).
+fn bearing_words(degrees: f64) -> String {
+    let a = degrees.abs();
+    let side = if degrees >= 0.0 { "left" } else { "right" };
+    match a {
+        a if a < 20.0 => "straight ahead".to_owned(),
+        a if a < 70.0 => format!("ahead to your {side}"),
+        a if a < 110.0 => format!("to your {side}"),
+        a if a < 160.0 => format!("behind you to the {side}"),
+        _ => "behind you".to_owned(),
+    }
+}
+
+/// An urban instruction: a target given by direction and distance, along the sidewalks, with
+/// the street crossing when the route uses one.
+pub fn urban_instruction(
+    world: &VoxelWorld,
+    start: &Pose2,
+    goal: [f64; 2],
+    path: &[Pose2],
+    rng: &mut Rng,
+) -> String {
+    let [x, y] = start.inverse_transform_point(goal);
+    let (distance, bearing) = (x.hypot(y), y.atan2(x).to_degrees());
+    let crossing = crate::world::material("crossing paint");
+    let crossing_gap = crate::world::material("crossing asphalt");
+    let crosses = path.iter().any(|p| match (world.x.cell_of(p.x), world.y.cell_of(p.y)) {
+        (Some(ix), Some(iy)) => [crossing, crossing_gap].contains(&world.ground(ix, iy)),
+        _ => false,
+    });
+    let target = format!("the spot {distance:.0} metres {}", bearing_words(bearing));
+    let via = if crosses {
+        pick(rng, &["cross the street at the zebra crossing and ", "use the crossing, then "])
+    } else {
+        ""
+    };
+    match rng.below(3) {
+        0 => capitalise(&format!("{via}walk to {target} along the sidewalk.")),
+        1 => {
+            capitalise(&format!("{via}reach {target}, keeping to the sidewalk and minding the pedestrians."))
+        }
+        _ => capitalise(&format!(
+            "{via}go {distance:.0} m {}, staying on the pavement.",
+            bearing_words(bearing)
+        )),
+    }
+}
+
 /// Index of the room holding `p`, if any.
 pub fn room_at(world: &VoxelWorld, p: [f64; 2]) -> Option<usize> {
     world

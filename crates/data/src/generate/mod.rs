@@ -14,7 +14,8 @@ use rayon::prelude::*;
 
 pub use config::{DataConfig, PedestrianConfig, TaskMix, TrajectoryConfig};
 pub use language::{
-    image_qa, objects_passed, pointgoal_instruction, room_at, video_qa, visible_objects, vln_instruction,
+    image_qa, objects_passed, pointgoal_instruction, room_at, urban_instruction, video_qa, visible_objects,
+    vln_instruction,
 };
 
 use crate::dataset::{
@@ -28,13 +29,18 @@ use crate::planner::{
 use crate::pose::Pose2;
 use crate::rng::Rng;
 use crate::trajectory::Trajectory;
-use crate::world::{Person, VoxelWorld, crop_occupancy, generate_indoor, render, traversability_map};
+use crate::world::{
+    Person, VoxelWorld, crop_occupancy, generate_indoor, generate_urban, material, planning_map, render,
+};
 
 /// Name written into the manifest's `generator`.
 pub const GENERATOR_NAME: &str = "span-nav data generate";
 
 /// Attempts at drawing a start and goal the planner reaches, per episode.
 const ATTEMPTS: usize = 12;
+
+/// Starts, goals and walker paths keep this far inside the map, metres.
+const EDGE_MARGIN: f64 = 1.0;
 
 /// One recorded step before it is written.
 struct SimStep {
@@ -64,31 +70,85 @@ struct SimEpisode {
 }
 
 struct SimScene {
-    index: usize,
+    scene: SceneRef,
     episodes: Vec<SimEpisode>,
 }
 
-/// The split of scene `index`: the last `test_scenes` are test, the `val_scenes` before them
-/// validation, the rest training.
-pub fn split_of(config: &DataConfig, index: usize) -> &'static str {
-    let n = config.indoor_scenes;
-    if index >= n - config.test_scenes {
+/// The two scene families, like the paper's indoor and outdoor data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Family {
+    Indoor,
+    Urban,
+}
+
+/// One scene of a dataset: its family and index within the family.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct SceneRef {
+    pub family: Family,
+    pub index: usize,
+}
+
+impl SceneRef {
+    /// `indoor-003`, `urban-000`.
+    pub fn id(&self) -> String {
+        let family = match self.family {
+            Family::Indoor => "indoor",
+            Family::Urban => "urban",
+        };
+        format!("{family}-{:03}", self.index)
+    }
+
+    /// The inverse of [`SceneRef::id`].
+    pub fn parse(id: &str) -> Option<Self> {
+        let (family, index) = id.split_once('-')?;
+        let family = match family {
+            "indoor" => Family::Indoor,
+            "urban" => Family::Urban,
+            _ => return None,
+        };
+        Some(Self { family, index: index.parse().ok()? })
+    }
+}
+
+/// Every scene of the dataset, indoor first, in generation order.
+pub fn scenes(config: &DataConfig) -> Vec<SceneRef> {
+    let indoor = (0..config.indoor_scenes).map(|index| SceneRef { family: Family::Indoor, index });
+    let urban = (0..config.urban_scenes).map(|index| SceneRef { family: Family::Urban, index });
+    indoor.chain(urban).collect()
+}
+
+/// The split of a scene: in each family the last `test_scenes` are test, the `val_scenes`
+/// before them validation, the rest training.
+pub fn split_of(config: &DataConfig, scene: SceneRef) -> &'static str {
+    let n = match scene.family {
+        Family::Indoor => config.indoor_scenes,
+        Family::Urban => config.urban_scenes,
+    };
+    if scene.index >= n - config.test_scenes {
         "test"
-    } else if index >= n - config.test_scenes - config.val_scenes {
+    } else if scene.index >= n - config.test_scenes - config.val_scenes {
         "val"
     } else {
         "train"
     }
 }
 
-/// The seed of scene `index`'s world and roadmap.
-pub fn scene_seed(config: &DataConfig, index: usize) -> u64 {
-    Rng::new(config.seed).fork(index as u64).next_u64()
+/// The seed of a scene's world and roadmap.
+pub fn scene_seed(config: &DataConfig, scene: SceneRef) -> u64 {
+    let family = match scene.family {
+        Family::Indoor => 0,
+        Family::Urban => 1 << 32,
+    };
+    Rng::new(config.seed).fork(family + scene.index as u64).next_u64()
 }
 
-/// Builds scene `index`'s world (what `generate` uses, for tools that need the map).
-pub fn scene_world(config: &DataConfig, index: usize) -> VoxelWorld {
-    generate_indoor(&config.indoor, scene_seed(config, index))
+/// Builds a scene's world (what `generate` uses, for tools that need the map).
+pub fn scene_world(config: &DataConfig, scene: SceneRef) -> VoxelWorld {
+    let seed = scene_seed(config, scene);
+    match scene.family {
+        Family::Indoor => generate_indoor(&config.indoor, seed),
+        Family::Urban => generate_urban(&config.urban, seed),
+    }
 }
 
 /// Generates the dataset into `out` (which must not exist). `progress` is called after each
@@ -107,14 +167,14 @@ pub fn generate(
         samples_per_shard: config.samples_per_shard,
     };
     let mut writer = DatasetWriter::create(out, spec)?;
+    let all = scenes(config);
     // Simulate a few scenes at a time in parallel, write them in order: memory stays bounded
     // and the bytes do not depend on the thread count.
     let batch = rayon::current_num_threads().max(1) * 2;
-    let indices: Vec<usize> = (0..config.indoor_scenes).collect();
     let mut written = 0;
-    for chunk in indices.chunks(batch) {
-        let scenes: Vec<SimScene> = chunk.par_iter().map(|&i| simulate_scene(config, i)).collect();
-        for scene in scenes {
+    for chunk in all.chunks(batch) {
+        let simulated: Vec<SimScene> = chunk.par_iter().map(|&s| simulate_scene(config, s)).collect();
+        for scene in simulated {
             write_scene(&mut writer, config, scene)?;
             written += 1;
             progress(written);
@@ -124,10 +184,10 @@ pub fn generate(
 }
 
 fn write_scene(writer: &mut DatasetWriter, config: &DataConfig, scene: SimScene) -> Result<(), DatasetError> {
-    let split = split_of(config, scene.index);
-    let scene_id = format!("indoor-{:03}", scene.index);
+    let split = split_of(config, scene.scene);
+    let scene_id = scene.scene.id();
     for (e, episode) in scene.episodes.into_iter().enumerate() {
-        let id = format!("s{:03}-e{e:02}", scene.index);
+        let id = format!("{scene_id}-e{e:02}");
         let mut steps = Vec::with_capacity(episode.steps.len());
         for (s, step) in episode.steps.into_iter().enumerate() {
             let frames = step
@@ -171,27 +231,39 @@ fn write_scene(writer: &mut DatasetWriter, config: &DataConfig, scene: SimScene)
     Ok(())
 }
 
-/// A free point whose true clearance is at least `clearance`, or `None` after many tries.
-fn free_point(rng: &mut Rng, planner: &PlannerMap, clearance: f64) -> Option<[f64; 2]> {
+/// A free point whose true clearance is at least `clearance`, at least `EDGE_MARGIN` inside
+/// the map (the distance field does not see the map's edge) and that `allowed` accepts, or
+/// `None` after many tries.
+fn free_point(
+    rng: &mut Rng,
+    planner: &PlannerMap,
+    clearance: f64,
+    allowed: &dyn Fn([f64; 2]) -> bool,
+) -> Option<[f64; 2]> {
     let [x0, y0, x1, y1] = planner.occupied.bounds();
-    (0..200)
+    let (x0, y0, x1, y1) = (x0 + EDGE_MARGIN, y0 + EDGE_MARGIN, x1 - EDGE_MARGIN, y1 - EDGE_MARGIN);
+    (0..400)
         .map(|_| [rng.range(x0, x1), rng.range(y0, y1)])
-        .find(|&p| planner.clearance.at(p).unwrap_or(0.0) >= clearance)
+        .find(|&p| planner.clearance.at(p).unwrap_or(0.0) >= clearance && allowed(p))
 }
 
 fn walkers(
     rng: &mut Rng,
     planner: &PlannerMap,
     config: &PedestrianConfig,
+    count: usize,
     start: [f64; 2],
     goal: [f64; 2],
 ) -> Walkers {
     let mut walkers = Vec::new();
-    for _ in 0..config.indoor_count * 20 {
-        if walkers.len() == config.indoor_count {
+    for _ in 0..count * 20 {
+        if walkers.len() == count {
             break;
         }
-        let (Some(a), Some(b)) = (free_point(rng, planner, 0.35), free_point(rng, planner, 0.35)) else {
+        let anywhere = |_: [f64; 2]| true;
+        let (Some(a), Some(b)) =
+            (free_point(rng, planner, 0.35, &anywhere), free_point(rng, planner, 0.35, &anywhere))
+        else {
             break;
         };
         let clear = segment_min_distance(&planner.clearance, a, b, 0.025) >= 0.3;
@@ -204,50 +276,66 @@ fn walkers(
     Walkers::new(walkers)
 }
 
-fn simulate_scene(config: &DataConfig, index: usize) -> SimScene {
-    let seed = scene_seed(config, index);
-    let world = generate_indoor(&config.indoor, seed);
-    let planner = PlannerMap::new(traversability_map(&world, config.planner.z_limit), config.planner, seed);
+fn simulate_scene(config: &DataConfig, scene: SceneRef) -> SimScene {
+    let seed = scene_seed(config, scene);
+    let world = scene_world(config, scene);
+    let planner = PlannerMap::new(planning_map(&world, config.planner.z_limit), config.planner, seed);
     let rng = Rng::new(seed).fork(1);
     let episodes = (0..config.episodes_per_scene)
-        .filter_map(|e| simulate_episode(config, &world, &planner, &mut rng.fork(e as u64)))
+        .filter_map(|e| simulate_episode(config, scene.family, &world, &planner, &mut rng.fork(e as u64)))
         .collect();
-    SimScene { index, episodes }
+    SimScene { scene, episodes }
 }
 
 fn simulate_episode(
     config: &DataConfig,
+    family: Family,
     world: &VoxelWorld,
     planner: &PlannerMap,
     rng: &mut Rng,
 ) -> Option<SimEpisode> {
     let (lo, hi) = (config.goal_distance[0], config.goal_distance[1]);
+    // Urban episodes start and end on the sidewalk.
+    let sidewalk = material("sidewalk");
+    let on_sidewalk = |p: [f64; 2]| match (world.x.cell_of(p[0]), world.y.cell_of(p[1])) {
+        (Some(ix), Some(iy)) => world.ground(ix, iy) == sidewalk,
+        _ => false,
+    };
+    let allowed: &dyn Fn([f64; 2]) -> bool = match family {
+        Family::Indoor => &|_| true,
+        Family::Urban => &on_sidewalk,
+    };
     for _ in 0..ATTEMPTS {
-        let start = free_point(rng, planner, 0.45)?;
-        let goal = free_point(rng, planner, 0.45)?;
+        let start = free_point(rng, planner, 0.45, allowed)?;
+        let goal = free_point(rng, planner, 0.45, allowed)?;
         let distance = (goal[0] - start[0]).hypot(goal[1] - start[1]);
         if !(lo..=hi).contains(&distance) || planner.privileged_path(start, goal, None).is_none() {
             continue;
         }
         let start_pose =
             Pose2::new(start[0], start[1], rng.range(-std::f64::consts::PI, std::f64::consts::PI));
-        let mut crowd = if rng.chance(config.pedestrians.indoor_chance) {
-            walkers(rng, planner, &config.pedestrians, start, goal)
-        } else {
-            Walkers::default()
+        let p = &config.pedestrians;
+        let count = match family {
+            Family::Indoor => usize::from(rng.chance(p.indoor_chance)) * p.indoor_count,
+            Family::Urban => p.urban_count,
         };
+        let mut crowd = walkers(rng, planner, p, count, start, goal);
         let run = planner.plan_episode(start_pose, goal, &mut crowd, Knowledge::Observed);
         if run.outcome != Outcome::Reached {
             continue;
         }
-        let vln = rng.unit() * (config.tasks.pointgoal + config.tasks.vln) >= config.tasks.pointgoal;
-        let (task, instruction) = if vln {
-            (TaskKind::Vln, vln_instruction(world, &run.poses, rng))
-        } else {
-            (TaskKind::PointGoal, pointgoal_instruction(&start_pose, goal, rng))
+        let (task, instruction) = match family {
+            Family::Urban => (TaskKind::Urban, urban_instruction(world, &start_pose, goal, &run.poses, rng)),
+            Family::Indoor => {
+                let vln = rng.unit() * (config.tasks.pointgoal + config.tasks.vln) >= config.tasks.pointgoal;
+                if vln {
+                    (TaskKind::Vln, vln_instruction(world, &run.poses, rng))
+                } else {
+                    (TaskKind::PointGoal, pointgoal_instruction(&start_pose, goal, rng))
+                }
+            }
         };
         let dt = config.planner.controller.dt;
-        let p = &config.pedestrians;
         let steps: Vec<SimStep> = (0..run.poses.len())
             .step_by(config.record_every)
             .map(|i| {

@@ -71,3 +71,18 @@ pub fn traversability_map(world: &VoxelWorld, z_limit: f64) -> Map2<bool> {
         .collect();
     traversability(&slices, world.z.resolution, z_limit)
 }
+
+/// The map the planner plans on: [`traversability_map`] plus the road surface (asphalt, not
+/// zebra crossings), which a sidewalk robot does not walk along.
+pub fn planning_map(world: &VoxelWorld, z_limit: f64) -> Map2<bool> {
+    let mut map = traversability_map(world, z_limit);
+    let road = super::material::material("asphalt");
+    for iy in 0..map.height {
+        for ix in 0..map.width {
+            if world.ground(ix, iy) == road {
+                map.set(ix, iy, true);
+            }
+        }
+    }
+    map
+}

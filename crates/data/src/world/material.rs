@@ -18,7 +18,7 @@ const fn m(name: &'static str, r: f32, g: f32, b: f32, texture: f32) -> Material
 }
 
 /// Every material, indexed by [`MaterialId`]. Names double as colour words in instructions.
-pub const MATERIALS: [Material; 24] = [
+pub const MATERIALS: [Material; 25] = [
     m("empty", 0.0, 0.0, 0.0, 0.0),
     m("white wall", 0.85, 0.84, 0.80, 0.04),
     m("beige wall", 0.80, 0.72, 0.58, 0.05),
@@ -43,6 +43,8 @@ pub const MATERIALS: [Material; 24] = [
     m("leaves", 0.18, 0.45, 0.16, 0.25),
     m("car paint", 0.65, 0.10, 0.10, 0.04),
     m("clothing", 0.25, 0.30, 0.55, 0.12),
+    // Road surface between crossing stripes: looks like asphalt, but pedestrians may use it.
+    m("crossing asphalt", 0.22, 0.22, 0.24, 0.10),
 ];
 
 /// The id of the material called `name`; panics on an unknown name (a programming error).

@@ -8,10 +8,12 @@ mod annotate;
 mod indoor;
 mod material;
 mod render;
+mod urban;
 mod voxels;
 
-pub use annotate::{Person, crop_occupancy, traversability_map};
+pub use annotate::{Person, crop_occupancy, planning_map, traversability_map};
 pub use indoor::{IndoorConfig, RoomKind, generate_indoor};
-pub use material::{MATERIALS, Material, MaterialId};
+pub use material::{MATERIALS, Material, MaterialId, material};
 pub use render::{Frame, render};
+pub use urban::{UrbanConfig, generate_urban};
 pub use voxels::{ObjectInfo, Room, VoxelWorld};
