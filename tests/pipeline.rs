@@ -13,7 +13,13 @@ fn generated_data_streams_into_training_batches() {
     config.indoor.depth = 5.0;
     config.cameras = vec![
         CameraSpec::from_hfov("front", 24, 24, 1.5, CameraMount { z: 0.5, ..Default::default() }),
-        CameraSpec::from_hfov("left", 24, 24, 1.5, CameraMount { z: 0.5, yaw: 1.5708, ..Default::default() }),
+        CameraSpec::from_hfov(
+            "left",
+            24,
+            24,
+            1.5,
+            CameraMount { z: 0.5, yaw: std::f64::consts::FRAC_PI_2, ..Default::default() },
+        ),
     ];
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("ds");
