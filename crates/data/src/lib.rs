@@ -12,6 +12,7 @@ pub mod grid;
 pub mod occupancy;
 pub mod planner;
 pub mod pose;
+pub mod realworld;
 pub mod rng;
 pub mod trajectory;
 pub mod world;

@@ -4,6 +4,8 @@
 //!   dataset (format v1).
 //! * `data validate DIR`: checks a dataset and lists every problem it finds.
 //! * `data show DIR --episode N --out sheet.png`: a contact sheet of one episode.
+//! * `data dead-reckon --input log.csv --out traj.json`: a 2D trajectory from wheel-encoder
+//!   and magnetometer logs.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -39,6 +41,17 @@ enum Command {
         /// Dataset directory (the one holding manifest.json).
         dir: PathBuf,
     },
+    /// Reconstruct a 2D trajectory from wheel encoders and a magnetometer (see
+    /// `data::realworld` for the CSV format).
+    DeadReckon {
+        #[arg(long)]
+        input: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Robot and noise parameters (TOML, `DeadReckoningConfig`); defaults when absent.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Write a contact sheet of one episode: frames, occupancy from above, the trajectory.
     Show {
         dir: PathBuf,
@@ -55,6 +68,7 @@ fn main() -> ExitCode {
         Command::Generate { config, out } => run_generate(&config, &out),
         Command::Validate { dir } => return validate(&dir),
         Command::Show { dir, episode, out } => sheet::show(&dir, episode, &out),
+        Command::DeadReckon { input, out, config } => dead_reckon(&input, &out, config.as_deref()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -89,6 +103,36 @@ fn run_generate(config_path: &Path, out: &Path) -> Result<()> {
         c.qa,
         start.elapsed().as_secs_f64()
     );
+    Ok(())
+}
+
+fn dead_reckon(input: &Path, out: &Path, config: Option<&Path>) -> Result<()> {
+    use data::realworld::{DeadReckoningConfig, parse_sensor_csv, reconstruct};
+    let config: DeadReckoningConfig = match config {
+        Some(path) => data::config::load_toml(path)?,
+        None => DeadReckoningConfig::default(),
+    };
+    let text = std::fs::read_to_string(input).with_context(|| format!("reading {}", input.display()))?;
+    let log = parse_sensor_csv(&text, input)?;
+    let r = reconstruct(&log, &config).with_context(|| format!("reconstructing {}", input.display()))?;
+    let rows = |poses: &[data::Pose2]| -> Vec<[f64; 4]> {
+        r.times.iter().zip(poses).map(|(&t, p)| [t, p.x, p.y, p.yaw]).collect()
+    };
+    let json = serde_json::json!({
+        "columns": ["time", "x", "y", "yaw"],
+        "poses": rows(&r.smoothed),
+        "filtered": rows(&r.filtered),
+        "raw": rows(&r.raw),
+        "stationary": r.stationary,
+        "hard_iron": r.hard_iron,
+    });
+    // Written beside the target and renamed, so a failed run leaves no half file.
+    let partial = out.with_extension("json.partial");
+    std::fs::write(&partial, serde_json::to_string(&json)?)
+        .with_context(|| format!("writing {}", partial.display()))?;
+    std::fs::rename(&partial, out).with_context(|| format!("writing {}", out.display()))?;
+    let last = r.smoothed.last().expect("a log has samples");
+    println!("{}: {} poses, ends at ({:.2}, {:.2}) m", out.display(), r.smoothed.len(), last.x, last.y);
     Ok(())
 }
 
