@@ -6,6 +6,8 @@
 //! * `data show DIR --episode N --out sheet.png`: a contact sheet of one episode.
 //! * `data dead-reckon --input log.csv --out traj.json`: a 2D trajectory from wheel-encoder
 //!   and magnetometer logs.
+//! * `data annotate-depth --frames DIR --out DATASET`: occupancy labels from depth frames with
+//!   poses, written as a dataset.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -52,6 +54,20 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Label a folder of depth frames with poses (see `data::realworld` for its layout) and
+    /// write it as a one-episode dataset.
+    AnnotateDepth {
+        #[arg(long)]
+        frames: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Fuse each frame with the frame this many seconds later (the paper uses 1 s).
+        #[arg(long)]
+        fuse_after: Option<f64>,
+        /// The episode's instruction.
+        #[arg(long, default_value = "Follow the recorded path.")]
+        instruction: String,
+    },
     /// Write a contact sheet of one episode: frames, occupancy from above, the trajectory.
     Show {
         dir: PathBuf,
@@ -69,6 +85,9 @@ fn main() -> ExitCode {
         Command::Validate { dir } => return validate(&dir),
         Command::Show { dir, episode, out } => sheet::show(&dir, episode, &out),
         Command::DeadReckon { input, out, config } => dead_reckon(&input, &out, config.as_deref()),
+        Command::AnnotateDepth { frames, out, fuse_after, instruction } => {
+            annotate_depth(&frames, &out, fuse_after, instruction)
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -133,6 +152,23 @@ fn dead_reckon(input: &Path, out: &Path, config: Option<&Path>) -> Result<()> {
     std::fs::rename(&partial, out).with_context(|| format!("writing {}", out.display()))?;
     let last = r.smoothed.last().expect("a log has samples");
     println!("{}: {} poses, ends at ({:.2}, {:.2}) m", out.display(), r.smoothed.len(), last.x, last.y);
+    Ok(())
+}
+
+fn annotate_depth(frames: &Path, out: &Path, fuse_after: Option<f64>, instruction: String) -> Result<()> {
+    use data::realworld::{AnnotateOptions, DepthOccupancyConfig, annotate_recording, read_depth_folder};
+    let recording = read_depth_folder(frames)?;
+    let options = AnnotateOptions {
+        grid: data::GridSpec::default(),
+        depth: DepthOccupancyConfig::default(),
+        fuse_after,
+        task: data::dataset::TaskKind::PointGoal,
+        instruction,
+        waypoints: 8,
+        spacing: 0.25,
+    };
+    let manifest = annotate_recording(&recording, &options, out)?;
+    println!("{}: {} frames labelled", out.display(), manifest.counts.occupancy_samples);
     Ok(())
 }
 

@@ -136,3 +136,79 @@ fn bad_depth_is_a_typed_error() {
     let short = DepthImage { width: 96, height: 72, depth: vec![1.0; 10] };
     assert!(matches!(run(&short), Err(DepthError::Length { .. })));
 }
+
+/// A recording folder rendered from a generated scene: the robot drives straight across a room.
+fn record_folder(dir: &std::path::Path) -> (VoxelWorld, Vec<Pose2>) {
+    let world = generate_indoor(&IndoorConfig::default(), 4);
+    let cam = camera();
+    std::fs::create_dir_all(dir.join("depth")).unwrap();
+    std::fs::write(dir.join("camera.json"), serde_json::to_string(&cam).unwrap()).unwrap();
+    let r = world.rooms[0].bounds;
+    let mut lines = String::new();
+    let mut poses = Vec::new();
+    for k in 0..8 {
+        let pose = Pose2::new(r[0] + 0.6 + 0.1 * k as f64, (r[1] + r[3]) / 2.0, 0.2);
+        let frame = render(&world, &cam, &pose, &[]);
+        let mm = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(cam.width, cam.height, |u, v| {
+            let d = frame.depth[(v * cam.width + u) as usize];
+            image::Luma([if d.is_finite() { (d * 1000.0).round().min(65535.0) as u16 } else { 0 }])
+        });
+        mm.save(dir.join(format!("depth/{k:06}.png"))).unwrap();
+        frame.rgb.save(dir.join(format!("rgb{k}.png"))).unwrap();
+        let line = serde_json::json!({"time": 0.25 * k as f64, "pose": [pose.x, pose.y, pose.yaw],
+                                      "depth": format!("depth/{k:06}.png"), "rgb": format!("rgb{k}.png")});
+        lines.push_str(&format!("{line}\n"));
+        poses.push(pose);
+    }
+    std::fs::write(dir.join("frames.jsonl"), lines).unwrap();
+    (world, poses)
+}
+
+#[test]
+fn annotate_depth_turns_a_recording_into_a_dataset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let folder = tmp.path().join("rec");
+    let (world, poses) = record_folder(&folder);
+    let out = tmp.path().join("ds");
+    let bin = env!("CARGO_BIN_EXE_data");
+    let run = std::process::Command::new(bin)
+        .args(["annotate-depth", "--fuse-after", "1.0", "--frames"])
+        .arg(&folder)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(data::dataset::validate(&out).is_empty());
+    let dataset = data::dataset::Dataset::open(&out).unwrap();
+    let episode = dataset.episodes().unwrap().next().unwrap().unwrap();
+    assert_eq!(episode.steps.len(), 8);
+    // The labels agree with the simulator where both say occupied.
+    let first = dataset.occupancy(episode.steps[0].occupancy.unwrap()).unwrap();
+    let truth = crop_occupancy(&world, &poses[0], &GridSpec::default(), &[]);
+    let overlap = first.overlap(&truth).unwrap();
+    assert!(
+        overlap.intersection as f64 > 0.6 * first.count() as f64,
+        "most labelled voxels are really occupied"
+    );
+    // A frame list whose times go back is refused with its line.
+    let text = std::fs::read_to_string(folder.join("frames.jsonl")).unwrap();
+    let mut lines: Vec<&str> = text.lines().collect();
+    lines.swap(2, 3);
+    std::fs::write(folder.join("frames.jsonl"), lines.join("\n")).unwrap();
+    let bad = std::process::Command::new(bin)
+        .args(["annotate-depth", "--frames"])
+        .arg(&folder)
+        .arg("--out")
+        .arg(tmp.path().join("bad"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        !bad.status.success()
+            && stderr.contains("frames.jsonl: line 4")
+            && stderr.contains("does not increase"),
+        "{stderr}"
+    );
+    assert!(!tmp.path().join("bad").exists());
+}

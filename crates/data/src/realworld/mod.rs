@@ -3,12 +3,16 @@
 //! updates and an RTS smoother), and occupancy labels from depth images.
 
 mod dead_reckoning;
+mod depth_folder;
 mod depth_occupancy;
 mod yaw_filter;
 
 pub use dead_reckoning::{
     DeadReckoningConfig, DeadReckoningError, Reconstruction, SensorLog, SensorSample, calibrate_hard_iron,
     parse_sensor_csv, reconstruct,
+};
+pub use depth_folder::{
+    AnnotateOptions, DepthFolderError, DepthRecording, RecordedFrame, annotate_recording, read_depth_folder,
 };
 pub use depth_occupancy::{
     DepthError, DepthFrame, DepthImage, DepthLabels, DepthOccupancyConfig, Plane, back_project,
