@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use super::config::PlannerConfig;
 use super::crowd::{Crowd, MovingDisc};
 use super::distance::clearance;
-use super::footprint::Footprint;
+use super::footprint::{Footprint, Placement};
 use super::known::KnownMap;
 use super::map2::Map2;
 use super::roadmap::{EdgeRules, Roadmap, clear_segment, link_cost, segment_point_distance};
@@ -159,7 +159,7 @@ impl PlannerMap {
         }
         let half_diagonal = self.occupied.resolution * std::f64::consts::FRAC_1_SQRT_2;
         footprint
-            .bounding_cells(pose, &self.occupied, limit + half_diagonal)
+            .bounding_cells(&Placement::new(pose), &self.occupied, limit + half_diagonal)
             .filter(|&(ix, iy)| self.occupied.get(ix, iy))
             .map(|(ix, iy)| footprint.distance_to_point(pose, self.occupied.center(ix, iy)) - half_diagonal)
             .fold(limit, f64::min)
@@ -417,7 +417,7 @@ fn local_goal(
         if (q[0] - here[0]).hypot(q[1] - here[1]) > range {
             continue;
         }
-        if clear_segment(field, here, q, clearance, Some(d_here), None, field.resolution / 2.0).is_some() {
+        if clear_segment(field, here, q, clearance, Some(d_here), None, field.resolution).is_some() {
             return j;
         }
     }

@@ -39,6 +39,15 @@ pub struct Footprint {
     pub width: f64,
 }
 
+/// Discs that cover a footprint: up to four, along its length, of one radius.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cover {
+    /// Centres in the robot frame; the first `count` are used.
+    pub centres: [[f64; 2]; 4],
+    pub count: usize,
+    pub radius: f64,
+}
+
 impl Footprint {
     /// Corners in the robot frame: front-left, front-right, rear-right, rear-left.
     pub fn corners_body(&self) -> [[f64; 2]; 4] {
@@ -46,14 +55,14 @@ impl Footprint {
         [[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]]
     }
 
-    /// Corners in the world frame at `pose`.
-    pub fn corners(&self, pose: &Pose2) -> [[f64; 2]; 4] {
-        self.corners_body().map(|c| pose.transform_point(c))
+    /// Corners in the world frame at `at`.
+    pub fn corners(&self, at: &Placement) -> [[f64; 2]; 4] {
+        self.corners_body().map(|c| at.to_world(c))
     }
 
     /// Radius of the circle through the corners.
     pub fn circumscribed_radius(&self) -> f64 {
-        (self.length / 2.0).hypot(self.width / 2.0)
+        (self.length * self.length + self.width * self.width).sqrt() / 2.0
     }
 
     /// Distance from the rectangle at `pose` to world point `p` (0 inside).
@@ -69,16 +78,20 @@ impl Footprint {
         (dx * dx + dy * dy).sqrt()
     }
 
-    /// Discs covering the rectangle: it is cut into `n` equal pieces along its length and each
-    /// disc circumscribes one piece. Centres in the robot frame and the common radius.
-    pub fn cover(&self) -> (Vec<[f64; 2]>, f64) {
-        let n = (self.length / self.width).ceil().max(1.0) as usize;
-        let piece = self.length / n as f64;
-        let centres = (0..n).map(|i| [-self.length / 2.0 + piece * (i as f64 + 0.5), 0.0]).collect();
-        (centres, (piece / 2.0).hypot(self.width / 2.0))
+    /// Discs covering the rectangle: it is cut into equal pieces along its length (about one
+    /// per width, at most four) and each disc circumscribes one piece.
+    pub fn cover(&self) -> Cover {
+        let count = ((self.length / self.width).ceil() as usize).clamp(1, 4);
+        let piece = self.length / count as f64;
+        let mut centres = [[0.0; 2]; 4];
+        for (i, c) in centres.iter_mut().enumerate().take(count) {
+            *c = [-self.length / 2.0 + piece * (i as f64 + 0.5), 0.0];
+        }
+        let radius = (piece * piece + self.width * self.width).sqrt() / 2.0;
+        Cover { centres, count, radius }
     }
 
-    /// Whether every point within `margin` of the rectangle at `pose` is provably free, from the
+    /// Whether every point within `margin` of the rectangle at `at` is provably free, from the
     /// distance field alone: each covering disc (grown by `margin`) is farther from every
     /// obstacle cell than the distance field's cell-centre error (one cell diagonal).
     pub fn clear_by_distance(&self, at: &Placement, clearance: &Map2<f64>, margin: f64) -> bool {
@@ -86,34 +99,41 @@ impl Footprint {
         if clearance.at([at.x, at.y]).is_some_and(|d| d > self.circumscribed_radius() + margin + diagonal) {
             return true;
         }
-        let (centres, radius) = self.cover();
-        centres.iter().all(|&c| clearance.at(at.to_world(c)).is_some_and(|d| d > radius + margin + diagonal))
+        let cover = self.cover();
+        cover.centres[..cover.count]
+            .iter()
+            .all(|&c| clearance.at(at.to_world(c)).is_some_and(|d| d > cover.radius + margin + diagonal))
     }
 
     /// Whether the rectangle at `pose` overlaps an occupied cell of `occupied` or leaves the
     /// map. `clearance` is the map's distance field (metres between cell centres), which
     /// decides most poses without looking at cells.
     pub fn collides(&self, pose: &Pose2, occupied: &Map2<bool>, clearance: &Map2<f64>) -> bool {
-        let corners = self.corners(pose);
+        self.collides_at(&Placement::new(pose), occupied, clearance)
+    }
+
+    /// [`Footprint::collides`] with the pose's rotation computed once.
+    pub fn collides_at(&self, at: &Placement, occupied: &Map2<bool>, clearance: &Map2<f64>) -> bool {
+        let corners = self.corners(at);
         let [x0, y0, x1, y1] = occupied.bounds();
         if corners.iter().any(|c| c[0] < x0 || c[1] < y0 || c[0] >= x1 || c[1] >= y1) {
             return true;
         }
-        if self.clear_by_distance(&Placement::new(pose), clearance, 0.0) {
+        if self.clear_by_distance(at, clearance, 0.0) {
             return false;
         }
-        self.bounding_cells(pose, occupied, 0.0)
-            .any(|(ix, iy)| occupied.get(ix, iy) && self.overlaps_cell(pose, occupied, ix, iy))
+        self.bounding_cells(at, occupied, 0.0)
+            .any(|(ix, iy)| occupied.get(ix, iy) && self.overlaps_cell(at, occupied, ix, iy))
     }
 
-    /// Cells of `map` under the bounding box of the rectangle at `pose` grown by `grow` metres.
+    /// Cells of `map` under the bounding box of the rectangle at `at` grown by `grow` metres.
     pub fn bounding_cells<T>(
         &self,
-        pose: &Pose2,
+        at: &Placement,
         map: &Map2<T>,
         grow: f64,
     ) -> impl Iterator<Item = (usize, usize)> {
-        let corners = self.corners(pose);
+        let corners = self.corners(at);
         let lo = |i: usize| corners.iter().map(|c| c[i]).fold(f64::INFINITY, f64::min) - grow;
         let hi = |i: usize| corners.iter().map(|c| c[i]).fold(f64::NEG_INFINITY, f64::max) + grow;
         let r = map.resolution;
@@ -124,12 +144,12 @@ impl Footprint {
         (iy0..=iy1).flat_map(move |iy| (ix0..=ix1).map(move |ix| (ix, iy)))
     }
 
-    /// Whether the square of cell `(ix, iy)` of `map` overlaps the rectangle at `pose`
+    /// Whether the square of cell `(ix, iy)` of `map` overlaps the rectangle at `at`
     /// (separating-axis test on the rectangle's and the square's axes).
-    pub fn overlaps_cell<T>(&self, pose: &Pose2, map: &Map2<T>, ix: usize, iy: usize) -> bool {
+    pub fn overlaps_cell<T>(&self, at: &Placement, map: &Map2<T>, ix: usize, iy: usize) -> bool {
         let [cx, cy] = map.center(ix, iy);
-        let (dx, dy) = (cx - pose.x, cy - pose.y);
-        let (s, c) = pose.yaw.sin_cos();
+        let (dx, dy) = (cx - at.x, cy - at.y);
+        let (s, c) = (at.sin, at.cos);
         let (hl, hw, h) = (self.length / 2.0, self.width / 2.0, map.resolution / 2.0);
         let along = (c * dx + s * dy).abs() - h * (c.abs() + s.abs());
         let across = (-s * dx + c * dy).abs() - h * (s.abs() + c.abs());

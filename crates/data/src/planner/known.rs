@@ -107,7 +107,7 @@ impl KnownMap {
         reach: f64,
         r: f64,
     ) -> usize {
-        let (mut ix, mut iy) = (start.0 as isize, start.1 as isize);
+        let (ix, iy) = (start.0 as isize, start.1 as isize);
         let step = |d: f64| if d > 0.0 { 1 } else { -1 };
         let (sx, sy) = (step(dir[0]), step(dir[1]));
         let boundary = |i: isize, s: isize, o: f64, p: f64| o + (i + isize::from(s > 0)) as f64 * r - p;
@@ -115,30 +115,43 @@ impl KnownMap {
         let mut t_max_x = t_to(boundary(ix, sx, truth.origin[0], origin[0]), dir[0]);
         let mut t_max_y = t_to(boundary(iy, sy, truth.origin[1], origin[1]), dir[1]);
         let (dt_x, dt_y) = (t_to(r, dir[0].abs()), t_to(r, dir[1].abs()));
+        // Steps left before the ray leaves the map along each axis; cells by linear index.
+        let (w, h) = (truth.width as isize, truth.height as isize);
+        let mut left_x = if sx > 0 { w - 1 - ix } else { ix };
+        let mut left_y = if sy > 0 { h - 1 - iy } else { iy };
+        let mut index = (iy * w + ix) as usize;
         let mut t = 0.0;
         loop {
-            if ix < 0 || iy < 0 || ix as usize >= truth.width || iy as usize >= truth.height || t > reach {
+            if t > reach {
                 return 0;
             }
-            let (cx, cy) = (ix as usize, iy as usize);
-            if truth.get(cx, cy) {
-                if self.cells.get(cx, cy) == Cell::Occupied {
+            if truth.cells[index] {
+                if self.cells.cells[index] == Cell::Occupied {
                     return 0;
                 }
-                self.cells.set(cx, cy, Cell::Occupied);
+                self.cells.cells[index] = Cell::Occupied;
+                let (cx, cy) = (index % truth.width, index / truth.width);
                 self.distance.add_obstacle(cx, cy);
                 self.mark_changed(cx, cy);
                 return 1;
             }
-            self.cells.set(cx, cy, Cell::Free);
+            self.cells.cells[index] = Cell::Free;
             if t_max_x < t_max_y {
+                if left_x == 0 {
+                    return 0;
+                }
+                left_x -= 1;
                 t = t_max_x;
                 t_max_x += dt_x;
-                ix += sx;
+                index = (index as isize + sx) as usize;
             } else {
+                if left_y == 0 {
+                    return 0;
+                }
+                left_y -= 1;
                 t = t_max_y;
                 t_max_y += dt_y;
-                iy += sy;
+                index = (index as isize + sy * w) as usize;
             }
         }
     }

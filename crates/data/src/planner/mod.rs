@@ -31,10 +31,13 @@ pub use config::{
 pub use crowd::{Crowd, MovingDisc, Walker, Walkers};
 pub use distance::{CappedDistance, clearance, dt1d, edt};
 pub use episode::{GuidePath, Knowledge, Outcome, PlannedEpisode, PlannerMap, Profile};
-pub use footprint::{Footprint, Placement};
+pub use footprint::{Cover, Footprint, Placement};
 pub use known::{Cell, KnownMap, ReceptiveField};
 pub use map2::{Map2, traversability};
 pub use roadmap::{
     Edge, EdgeRules, Roadmap, clear_segment, link_cost, segment_min_distance, segment_point_distance,
 };
-pub use vo::{Command, Controller, Decision, Desired, Situation, in_truncated_vo, integrate, point_velocity};
+pub use vo::{
+    Command, Controller, Decision, Desired, Situation, in_truncated_vo, integrate, integrate_at,
+    point_velocity,
+};

@@ -29,6 +29,20 @@ pub fn integrate(pose: &Pose2, u: &Command, t: f64) -> Pose2 {
     pose.compose(&Pose2::new(dx, dy, turn))
 }
 
+/// [`integrate`] from a placement, as a placement: one sine and cosine (of the turn) instead of
+/// three.
+pub fn integrate_at(start: &Placement, u: &Command, t: f64) -> Placement {
+    let turn = u.omega * t;
+    let (st, ct) = turn.sin_cos();
+    let (dx, dy) = if turn.abs() < 1e-9 {
+        (u.vx * t, u.vy * t)
+    } else {
+        ((u.vx * st + u.vy * (ct - 1.0)) / u.omega, (u.vx * (1.0 - ct) + u.vy * st) / u.omega)
+    };
+    let [x, y] = start.to_world([dx, dy]);
+    Placement { x, y, sin: start.sin * ct + start.cos * st, cos: start.cos * ct - start.sin * st }
+}
+
 /// World-frame velocity of a body point `r` (robot frame) under command `u` at heading `yaw`:
 /// `v^c = R(yaw)[vx, vy]ᵀ + ω × R(yaw) r`.
 pub fn point_velocity(yaw: f64, u: &Command, r: [f64; 2]) -> [f64; 2] {
@@ -194,12 +208,13 @@ impl Controller {
         let c = &self.config;
         let steps = (c.t_look / c.rollout_step).ceil().max(1.0) as usize;
         let (mut d_stat, mut d_dyn) = (f64::INFINITY, f64::INFINITY);
+        let start = Placement::new(&s.pose);
         let mut previous = 0.0;
         for k in 1..=steps {
             let t = (k as f64 * c.rollout_step).min(c.t_look);
-            let pose = integrate(&s.pose, u, t);
-            let at = Placement::new(&pose);
-            if self.sweep_collides(s, u, &footprint, previous, t) {
+            let pose = integrate_at(&start, u, t);
+            let at = pose;
+            if self.sweep_collides(s, &start, u, &footprint, previous, t) {
                 return None;
             }
             previous = t;
@@ -229,9 +244,11 @@ impl Controller {
     /// distance field, the interval is free. Otherwise the interval is halved until the grown
     /// footprint is within `collision_step` of the true one, and that grown footprint is tested
     /// cell by cell: the grown rectangles cover the swept area.
+    /// `start` is the placement of `s.pose`.
     pub fn sweep_collides(
         &self,
         s: &Situation,
+        start: &Placement,
         u: &Command,
         footprint: &Footprint,
         t0: f64,
@@ -240,8 +257,8 @@ impl Controller {
         let r = footprint.circumscribed_radius();
         let point_speed = (u.vx * u.vx + u.vy * u.vy).sqrt() + u.omega.abs() * r;
         let half_motion = point_speed * (t1 - t0) / 2.0;
-        let middle = integrate(&s.pose, u, (t0 + t1) / 2.0);
-        if footprint.clear_by_distance(&Placement::new(&middle), s.clearance, half_motion) {
+        let middle = integrate_at(start, u, (t0 + t1) / 2.0);
+        if footprint.clear_by_distance(&middle, s.clearance, half_motion) {
             return false;
         }
         if half_motion <= self.config.collision_step {
@@ -249,10 +266,11 @@ impl Controller {
                 length: footprint.length + 2.0 * half_motion,
                 width: footprint.width + 2.0 * half_motion,
             };
-            return grown.collides(&middle, s.occupied, s.clearance);
+            return grown.collides_at(&middle, s.occupied, s.clearance);
         }
         let tm = (t0 + t1) / 2.0;
-        self.sweep_collides(s, u, footprint, t0, tm) || self.sweep_collides(s, u, footprint, tm, t1)
+        self.sweep_collides(s, start, u, footprint, t0, tm)
+            || self.sweep_collides(s, start, u, footprint, tm, t1)
     }
 
     /// The paper's objective `J(u)` for a safe command with rollout clearances `d_stat`, `d_dyn`.
