@@ -41,15 +41,18 @@ impl<T> Map2<T> {
         Map2::filled(self.origin, self.resolution, self.width, self.height, value)
     }
 
-    /// Cell holding world point `p`, or `None` outside the map.
+    /// Cell holding world point `p`, or `None` outside the map (or not finite).
     pub fn cell_of(&self, p: [f64; 2]) -> Option<(usize, usize)> {
-        let fx = ((p[0] - self.origin[0]) / self.resolution).floor();
-        let fy = ((p[1] - self.origin[1]) / self.resolution).floor();
-        if fx >= 0.0 && fy >= 0.0 && (fx as usize) < self.width && (fy as usize) < self.height {
-            Some((fx as usize, fy as usize))
-        } else {
-            None
+        let fx = (p[0] - self.origin[0]) / self.resolution;
+        let fy = (p[1] - self.origin[1]) / self.resolution;
+        // Truncation is the floor for non-negative values; NaN fails the comparisons.
+        if fx >= 0.0 && fy >= 0.0 {
+            let (ix, iy) = (fx as usize, fy as usize);
+            if ix < self.width && iy < self.height {
+                return Some((ix, iy));
+            }
         }
+        None
     }
 
     /// World position of the centre of cell `(ix, iy)`.
