@@ -49,13 +49,14 @@ fn target_dir() -> Result<PathBuf> {
 }
 
 fn bench(args: &[String]) -> Result<()> {
+    let started = std::time::SystemTime::now();
     let status = cargo().args(["bench", "--workspace", "--"]).args(args).status()?;
     if !status.success() {
         bail!("cargo bench failed ({status})");
     }
     let root = target_dir()?.join("criterion");
     let mut rows = Vec::new();
-    collect_results(&root, &mut rows)?;
+    collect_results(&root, started, &mut rows)?;
     rows.sort();
     println!("\n{:<60} {:>14} {:>20}", "benchmark", "median", "throughput");
     for (id, median, throughput) in rows {
@@ -64,15 +65,21 @@ fn bench(args: &[String]) -> Result<()> {
     Ok(())
 }
 
-/// Finds every `new/benchmark.json` under `dir` and reads it with its `estimates.json`.
-fn collect_results(dir: &Path, rows: &mut Vec<(String, String, String)>) -> Result<()> {
+/// Finds every `new/benchmark.json` under `dir` written since `since` (this run's results, not
+/// stale ones from benchmarks since renamed) and reads it with its `estimates.json`.
+fn collect_results(
+    dir: &Path,
+    since: std::time::SystemTime,
+    rows: &mut Vec<(String, String, String)>,
+) -> Result<()> {
     let Ok(entries) = std::fs::read_dir(dir) else { return Ok(()) };
     for entry in entries {
         let path = entry?.path();
         if path.is_dir() {
-            collect_results(&path, rows)?;
+            collect_results(&path, since, rows)?;
         } else if path.file_name().is_some_and(|n| n == "benchmark.json")
             && path.parent().is_some_and(|p| p.ends_with("new"))
+            && std::fs::metadata(&path)?.modified()? >= since
         {
             rows.push(read_result(&path)?);
         }

@@ -24,9 +24,19 @@ fn generation(c: &mut Criterion) {
     group.bench_function("render_128x128_one_core", |b| {
         b.iter(|| pool.install(|| black_box(render(&world, &camera, &pose, &persons))))
     });
-    let mut config = DataConfig { indoor_scenes: 3, episodes_per_scene: 2, ..DataConfig::default() };
+    // Two indoor scenes and one urban scene, two episodes each, 128 × 128 frames.
+    let mut config = DataConfig {
+        indoor_scenes: 2,
+        urban_scenes: 1,
+        val_scenes: 0,
+        test_scenes: 0,
+        episodes_per_scene: 2,
+        ..DataConfig::default()
+    };
     config.indoor.width = 7.0;
     config.indoor.depth = 6.0;
+    config.urban.width = 20.0;
+    config.urban.depth = 18.0;
     let tmp = tempfile::tempdir().expect("a temporary directory");
     let probe = generate(&config, &tmp.path().join("probe"), &|_| {}).expect("generation");
     group.sample_size(10);

@@ -78,6 +78,11 @@ pub fn require_finite(key: &str, value: f64) -> Result<(), Invalid> {
     }
 }
 
+/// Fails with the first key whose value is not finite and strictly positive.
+pub fn require_positive_all(values: &[(&str, f64)]) -> Result<(), Invalid> {
+    values.iter().try_for_each(|&(key, value)| require_positive(key, value))
+}
+
 /// Fails with `key` unless `value` is finite and strictly positive.
 pub fn require_positive(key: &str, value: f64) -> Result<(), Invalid> {
     if value.is_finite() && value > 0.0 {

@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::known::ReceptiveField;
-use crate::config::{Invalid, Validate, require_positive};
+use crate::config::{Invalid, Validate, require_positive, require_positive_all};
 
 /// How the robot can move.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -286,7 +286,7 @@ impl Validate for PlannerConfig {
         require_positive("z_limit", self.z_limit)?;
         require_positive("preferred_clearance", self.preferred_clearance)?;
         let r = &self.robot;
-        for (key, v) in [
+        require_positive_all(&[
             ("length", r.length),
             ("width", r.width),
             ("max_speed", r.max_speed),
@@ -294,20 +294,18 @@ impl Validate for PlannerConfig {
             ("max_yaw_rate", r.max_yaw_rate),
             ("max_accel", r.max_accel),
             ("max_yaw_accel", r.max_yaw_accel),
-        ] {
-            require_positive(key, v).map_err(|e| e.within("robot"))?;
-        }
+        ])
+        .map_err(|e| e.within("robot"))?;
         if !(r.max_reverse_speed >= 0.0 && r.max_reverse_speed.is_finite()) {
             return Err(Invalid::new("robot.max_reverse_speed", "expected a finite number ≥ 0"));
         }
         let m = &self.roadmap;
-        for (key, v) in [
+        require_positive_all(&[
             ("node_spacing", m.node_spacing),
             ("connect_radius", m.connect_radius),
             ("edge_clearance", m.edge_clearance),
-        ] {
-            require_positive(key, v).map_err(|e| e.within("roadmap"))?;
-        }
+        ])
+        .map_err(|e| e.within("roadmap"))?;
         if !(0.0..=1.0).contains(&m.jitter) {
             return Err(Invalid::new("roadmap.jitter", format!("expected 0..=1, got {}", m.jitter)));
         }
@@ -325,7 +323,7 @@ impl Validate for PlannerConfig {
         require_count("known_map.rays", k.rays)?;
         require_count("known_map.replan_every", k.replan_every)?;
         let c = &self.controller;
-        for (key, v) in [
+        require_positive_all(&[
             ("dt", c.dt),
             ("t_vo", c.t_vo),
             ("t_look", c.t_look),
@@ -337,9 +335,8 @@ impl Validate for PlannerConfig {
             ("local_goal_range", c.local_goal_range),
             ("turn_in_place_angle", c.turn_in_place_angle),
             ("behind_angle", c.behind_angle),
-        ] {
-            require_positive(key, v).map_err(|e| e.within("controller"))?;
-        }
+        ])
+        .map_err(|e| e.within("controller"))?;
         for (key, v) in [
             ("w_v", c.w_v),
             ("w_curr", c.w_curr),
@@ -362,16 +359,15 @@ impl Validate for PlannerConfig {
         require_count("controller.samples_lateral", c.samples_lateral)?;
         require_count("controller.samples_yaw", c.samples_yaw)?;
         let f = &self.following;
-        for (key, v) in [
+        require_positive_all(&[
             ("guide_spacing", f.guide_spacing),
             ("route_hysteresis", f.route_hysteresis),
             ("standing_speed", f.standing_speed),
             ("same_view", f.same_view),
             ("wedged_distance", f.wedged_distance),
             ("wedged_turn", f.wedged_turn),
-        ] {
-            require_positive(key, v).map_err(|e| e.within("following"))?;
-        }
+        ])
+        .map_err(|e| e.within("following"))?;
         require_count("following.wedged_steps", f.wedged_steps)?;
         require_count("following.recovery_steps", f.recovery_steps)?;
         let e = &self.episode;

@@ -155,8 +155,8 @@ pub struct DeadReckoningConfig {
 
 impl crate::config::Validate for DeadReckoningConfig {
     fn validate(&self) -> Result<(), crate::config::Invalid> {
-        use crate::config::require_positive;
-        for (key, v) in [
+        use crate::config::require_positive_all;
+        require_positive_all(&[
             ("ticks_per_metre", self.ticks_per_metre),
             ("track_width", self.track_width),
             ("stationary_speed", self.stationary_speed),
@@ -165,9 +165,7 @@ impl crate::config::Validate for DeadReckoningConfig {
             ("r_yaw", self.r_yaw),
             ("r_rate", self.r_rate),
             ("r_zupt", self.r_zupt),
-        ] {
-            require_positive(key, v)?;
-        }
+        ])?;
         if self.stationary_samples == 0 || self.speed_window == 0 {
             return Err(crate::config::Invalid::new(
                 "stationary_samples",

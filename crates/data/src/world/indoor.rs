@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::material::material;
 use super::voxels::{ObjectInfo, Room, VoxelWorld};
-use crate::config::{Invalid, Validate, require_positive};
+use crate::config::{Invalid, Validate, require_positive_all};
 use crate::grid::AxisSpec;
 use crate::rng::Rng;
 
@@ -94,7 +94,7 @@ impl Default for IndoorConfig {
 
 impl Validate for IndoorConfig {
     fn validate(&self) -> Result<(), Invalid> {
-        for (key, v) in [
+        require_positive_all(&[
             ("width", self.width),
             ("depth", self.depth),
             ("min_room", self.min_room),
@@ -102,9 +102,7 @@ impl Validate for IndoorConfig {
             ("wall_thickness", self.wall_thickness),
             ("door_width", self.door_width),
             ("passage", self.passage),
-        ] {
-            require_positive(key, v)?;
-        }
+        ])?;
         if self.door_width + 2.0 * self.wall_thickness >= self.min_room {
             return Err(Invalid::new("door_width", "doors must be narrower than the smallest room"));
         }

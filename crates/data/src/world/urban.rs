@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::material::material;
 use super::voxels::{ObjectInfo, VoxelWorld};
-use crate::config::{Invalid, Validate, require_positive};
+use crate::config::{Invalid, Validate, require_positive_all};
 use crate::grid::AxisSpec;
 use crate::rng::Rng;
 
@@ -42,14 +42,12 @@ impl Default for UrbanConfig {
 
 impl Validate for UrbanConfig {
     fn validate(&self) -> Result<(), Invalid> {
-        for (key, v) in [
+        require_positive_all(&[
             ("width", self.width),
             ("depth", self.depth),
             ("road_width", self.road_width),
             ("sidewalk_width", self.sidewalk_width),
-        ] {
-            require_positive(key, v)?;
-        }
+        ])?;
         let street = self.road_width + 2.0 * self.sidewalk_width;
         if street + 4.0 > self.width.min(self.depth) {
             return Err(Invalid::new("width", "the scene must be at least the street plus 4 m each way"));
