@@ -245,12 +245,13 @@ fn two_door_map() -> Map2<bool> {
 fn the_papers_cost_prefers_the_high_clearance_route() {
     let map = two_door_map();
     let field = data::planner::clearance(&map);
-    let mut roadmap = Roadmap::sample(&map, 0.2, 0.0, 0.45, 0.025, &mut Rng::new(1));
-    roadmap.update_clearance(&field, None);
+    let roadmap = Roadmap::sample(&map, 0.2, 0.0, 0.45, 0.025, &mut Rng::new(1));
+    let mut state = roadmap.state();
+    roadmap.update_clearance(&mut state, &field, None);
     let (start, goal) = ([1.0, 2.0], [5.0, 2.0]);
-    let plan = |roadmap: &mut Roadmap, penalty: f64| {
+    let mut plan = |penalty: f64| {
         let rules = EdgeRules { clearance: 0.2, penalty, preferred: 0.45, link_radius: 0.5 };
-        roadmap.plan(start, goal, &field, &rules, &[]).expect("a path")
+        roadmap.plan(&mut state, start, goal, &field, &rules, &[]).expect("a path")
     };
     // Where the path crosses the wall's plane x = 3 m.
     let through_narrow = |path: &[[f64; 2]]| {
@@ -260,9 +261,9 @@ fn the_papers_cost_prefers_the_high_clearance_route() {
             crosses && a[1] + (3.0 - a[0]) / (b[0] - a[0]) * (b[1] - a[1]) < 2.5
         })
     };
-    let (short, _) = plan(&mut roadmap, 0.0);
+    let (short, _) = plan(0.0);
     assert!(through_narrow(&short), "pure length takes the narrow door: {short:?}");
-    let (safe, cost) = plan(&mut roadmap, 10.0);
+    let (safe, cost) = plan(10.0);
     assert!(!through_narrow(&safe), "λ = 10 takes the wide door: {safe:?}");
     let length: f64 = safe.windows(2).map(|w| (w[0][0] - w[1][0]).hypot(w[0][1] - w[1][1])).sum();
     assert!(cost >= length - 1e-9, "w(e) ≥ ‖p_i − p_j‖");

@@ -135,11 +135,11 @@ impl PlannerMap {
         goal: [f64; 2],
         clearance: Option<f64>,
     ) -> Option<(Vec<[f64; 2]>, f64)> {
-        let mut roadmap = self.roadmap.clone();
-        roadmap.update_clearance(&self.clearance, None);
+        let mut state = self.roadmap.state();
+        self.roadmap.update_clearance(&mut state, &self.clearance, None);
         let mut rules = self.edge_rules();
         rules.clearance = clearance.unwrap_or(rules.clearance);
-        roadmap.plan(start, goal, &self.clearance, &rules, &[])
+        self.roadmap.plan(&mut state, start, goal, &self.clearance, &rules, &[])
     }
 
     fn controller(&self) -> Controller {
@@ -153,15 +153,15 @@ impl PlannerMap {
     /// Smallest gap between the footprint at `pose` and an occupied cell within `limit` metres
     /// (`limit` when there is none), as a lower bound.
     fn static_gap(&self, footprint: &Footprint, pose: &Pose2, limit: f64) -> f64 {
-        let centre = self.clearance.at([pose.x, pose.y]).unwrap_or(0.0);
-        if centre - footprint.circumscribed_radius() > limit {
+        let at = Placement::new(pose);
+        if footprint.clear_by_distance(&at, &self.clearance, limit) {
             return limit;
         }
         let half_diagonal = self.occupied.resolution * std::f64::consts::FRAC_1_SQRT_2;
         footprint
-            .bounding_cells(&Placement::new(pose), &self.occupied, limit + half_diagonal)
+            .bounding_cells(&at, &self.occupied, limit + half_diagonal)
             .filter(|&(ix, iy)| self.occupied.get(ix, iy))
-            .map(|(ix, iy)| footprint.distance_to_point(pose, self.occupied.center(ix, iy)) - half_diagonal)
+            .map(|(ix, iy)| footprint.distance_to_point_at(&at, self.occupied.center(ix, iy)) - half_diagonal)
             .fold(limit, f64::min)
     }
 
@@ -182,14 +182,15 @@ impl PlannerMap {
         let cap = rules.clearance.max(config.preferred_clearance).max(c.line_of_sight_clearance)
             + self.occupied.resolution;
         let mut known = KnownMap::new(&self.occupied, cap);
-        let mut roadmap = self.roadmap.clone();
+        let roadmap = &self.roadmap;
+        let mut state = roadmap.state();
         let mut profile = Profile::default();
         let timed = |slot: &mut Duration, t: Instant| *slot += t.elapsed();
         {
             let t = Instant::now();
             match knowledge {
-                Knowledge::Observed => roadmap.update_clearance(known.distance(), None),
-                Knowledge::Privileged => roadmap.update_clearance(&self.clearance, None),
+                Knowledge::Observed => roadmap.update_clearance(&mut state, known.distance(), None),
+                Knowledge::Privileged => roadmap.update_clearance(&mut state, &self.clearance, None),
             }
             timed(&mut profile.roadmap, t);
         }
@@ -242,7 +243,7 @@ impl PlannerMap {
                     if let Some([ix0, iy0, ix1, iy1]) = changed {
                         let [x0, y0] = self.occupied.center(ix0, iy0);
                         let [x1, y1] = self.occupied.center(ix1, iy1);
-                        roadmap.update_clearance(known.distance(), Some([x0, y0, x1, y1]));
+                        roadmap.update_clearance(&mut state, known.distance(), Some([x0, y0, x1, y1]));
                     }
                     timed(&mut profile.roadmap, t);
                 }
@@ -261,7 +262,8 @@ impl PlannerMap {
                     .collect();
                 let t = Instant::now();
                 let here = [pose.x, pose.y];
-                if let Some((waypoints, cost)) = roadmap.plan(here, goal, field, &rules, &blocked) {
+                if let Some((waypoints, cost)) = roadmap.plan(&mut state, here, goal, field, &rules, &blocked)
+                {
                     // Keep the route being followed unless it became unusable or the new one is
                     // clearly cheaper: near-equal routes would otherwise alternate.
                     let current = following

@@ -35,7 +35,8 @@ pub use footprint::{Cover, Footprint, Placement};
 pub use known::{Cell, KnownMap, ReceptiveField};
 pub use map2::{Map2, traversability};
 pub use roadmap::{
-    Edge, EdgeRules, Roadmap, clear_segment, link_cost, segment_min_distance, segment_point_distance,
+    Edge, EdgeRules, Roadmap, RoadmapState, clear_segment, link_cost, segment_min_distance,
+    segment_point_distance,
 };
 pub use vo::{
     Command, Controller, Decision, Desired, Situation, in_truncated_vo, integrate, integrate_at,

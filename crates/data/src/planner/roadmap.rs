@@ -38,8 +38,6 @@ pub struct Roadmap {
     pub edges: Vec<Edge>,
     /// Edge indices at each node.
     pub adjacency: Vec<Vec<usize>>,
-    /// `d_min(e)` per edge under the field last given to [`Roadmap::update_clearance`].
-    pub edge_min_distance: Vec<f64>,
     /// The map cells the distance samples of edge `e` fall in are
     /// `edge_cells[edge_cell_start[e]..edge_cell_start[e + 1]]` (`u32::MAX`: outside the map).
     edge_cells: Vec<u32>,
@@ -51,6 +49,14 @@ pub struct Roadmap {
     origin: [f64; 2],
     /// Spacing of distance samples along segments, metres.
     pub sample_step: f64,
+}
+
+/// What planning on a roadmap changes: each edge's `d_min(e)` under the distance field last
+/// given to [`Roadmap::update_clearance`], and the A* buffers. One per episode; the roadmap
+/// itself is shared.
+#[derive(Debug, Clone, Default)]
+pub struct RoadmapState {
+    pub edge_min_distance: Vec<f64>,
     astar: AStar,
 }
 
@@ -194,19 +200,16 @@ impl Roadmap {
             }
             edge_cell_start.push(edge_cells.len());
         }
-        let edge_min_distance = vec![f64::INFINITY; edges.len()];
         Self {
             nodes,
             edges,
             adjacency,
-            edge_min_distance,
             edge_cells,
             edge_cell_start,
             grid: (nx, ny),
             spacing,
             origin: [x0, y0],
             sample_step,
-            astar: AStar::default(),
         }
     }
 
@@ -225,9 +228,14 @@ impl Roadmap {
         })
     }
 
-    /// Recomputes `d_min(e)` from `distance` for the edges whose bounding box meets `region`
-    /// (`[x0, y0, x1, y1]` metres), or for all edges when `region` is `None`.
-    pub fn update_clearance(&mut self, distance: &Map2<f64>, region: Option<[f64; 4]>) {
+    /// A fresh planning state: no edge usable until [`Roadmap::update_clearance`].
+    pub fn state(&self) -> RoadmapState {
+        RoadmapState { edge_min_distance: vec![0.0; self.edges.len()], astar: AStar::default() }
+    }
+
+    /// Recomputes `d_min(e)` in `state` from `distance` for the edges whose bounding box meets
+    /// `region` (`[x0, y0, x1, y1]` metres), or for all edges when `region` is `None`.
+    pub fn update_clearance(&self, state: &mut RoadmapState, distance: &Map2<f64>, region: Option<[f64; 4]>) {
         for (e, edge) in self.edges.iter().enumerate() {
             let (a, b) = (self.nodes[edge.a], self.nodes[edge.b]);
             if let Some([x0, y0, x1, y1]) = region
@@ -236,7 +244,7 @@ impl Roadmap {
                 continue;
             }
             let cells = &self.edge_cells[self.edge_cell_start[e]..self.edge_cell_start[e + 1]];
-            self.edge_min_distance[e] = cells
+            state.edge_min_distance[e] = cells
                 .iter()
                 .map(|&c| if c == u32::MAX { 0.0 } else { distance.cells[c as usize] })
                 .fold(f64::INFINITY, f64::min);
@@ -248,12 +256,14 @@ impl Roadmap {
         length + rules.penalty * (rules.preferred - d_min).max(0.0)
     }
 
-    /// A* from `start` to `goal` over the usable edges under the field last given to
-    /// `update_clearance`; `distance` is that field, used for the start and goal links. Edges
+    /// A* from `start` to `goal` over the edges usable in `state` (the field last given to
+    /// `update_clearance`); `distance` is that field, used for the start and goal links. Edges
     /// and links passing within a `blocked` disc (centre, radius) are unusable. Returns the
     /// waypoints (start and goal included) and the path cost.
+    #[allow(clippy::too_many_arguments)]
     pub fn plan(
-        &mut self,
+        &self,
+        state: &mut RoadmapState,
         start: [f64; 2],
         goal: [f64; 2],
         distance: &Map2<f64>,
@@ -297,7 +307,7 @@ impl Roadmap {
             }
         };
         let (nodes, edges, adjacency, d_min) =
-            (&self.nodes, &self.edges, &self.adjacency, &self.edge_min_distance);
+            (&self.nodes, &self.edges, &self.adjacency, &state.edge_min_distance);
         let neighbours = |u: usize, visit: &mut dyn FnMut(usize, f64)| {
             if u == s {
                 for &(i, w) in &start_links {
@@ -332,7 +342,7 @@ impl Roadmap {
             };
             (p[0] - goal[0]).hypot(p[1] - goal[1])
         };
-        let GraphPath { nodes: path, cost } = self.astar.search(n + 2, s, g, neighbours, heuristic)?;
+        let GraphPath { nodes: path, cost } = state.astar.search(n + 2, s, g, neighbours, heuristic)?;
         Some((path.into_iter().map(point).collect(), cost))
     }
 }
