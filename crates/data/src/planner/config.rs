@@ -101,7 +101,7 @@ impl Default for KnownMapConfig {
     fn default() -> Self {
         Self {
             field: ReceptiveField { x_min: -2.0, x_max: 4.0, y_min: -2.0, y_max: 2.0 },
-            rays: 360,
+            rays: 300,
             replan_every: 10,
         }
     }
