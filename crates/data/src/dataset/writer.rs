@@ -139,8 +139,8 @@ impl DatasetWriter {
         })
     }
 
-    /// Relative path of the frame of `camera` at `step` of the episode or QA sample `key`.
-    pub fn frame_path(&self, key: &str, step: usize, camera: usize) -> String {
+    /// Relative path of the frame of `camera` (a valid index) at `step` of `key`.
+    fn frame_path(&self, key: &str, step: usize, camera: usize) -> String {
         format!("{FRAMES_DIR}/{key}/{step:05}_{}.png", self.spec.cameras[camera].name)
     }
 

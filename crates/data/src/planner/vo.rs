@@ -212,13 +212,12 @@ impl Controller {
         let mut previous = 0.0;
         for k in 1..=steps {
             let t = (k as f64 * c.rollout_step).min(c.t_look);
-            let pose = integrate_at(&start, u, t);
-            let at = pose;
+            let at = integrate_at(&start, u, t);
             if self.sweep_collides(s, &start, u, &footprint, previous, t) {
                 return None;
             }
             previous = t;
-            d_stat = d_stat.min(s.clearance.at([pose.x, pose.y]).unwrap_or(0.0) - c.r_eff);
+            d_stat = d_stat.min(s.clearance.at([at.x, at.y]).unwrap_or(0.0) - c.r_eff);
             for o in s.obstacles {
                 let predicted = o.predict(t);
                 let gap = footprint
@@ -228,7 +227,7 @@ impl Controller {
                 if gap < c.dynamic_margin {
                     return None;
                 }
-                let (dx, dy) = (pose.x - predicted[0], pose.y - predicted[1]);
+                let (dx, dy) = (at.x - predicted[0], at.y - predicted[1]);
                 let centre = (dx * dx + dy * dy).sqrt();
                 d_dyn = d_dyn.min(centre - o.radius - c.r_eff);
             }
