@@ -48,6 +48,8 @@ struct SimStep {
     pose: Pose2,
     pedestrians: Vec<[f64; 3]>,
     frames: Vec<RgbImage>,
+    /// Depth seen by the first camera, for the QA's visibility checks.
+    depth: Vec<f32>,
     trajectory: Trajectory,
     occupancy: Option<OccupancyGrid>,
 }
@@ -344,14 +346,17 @@ fn simulate_episode(
                     .iter()
                     .map(|o| Person { position: o.position, radius: o.radius, height: p.height })
                     .collect();
-                let frames = config.cameras.iter().map(|c| render(world, c, &pose, &persons).rgb).collect();
+                let mut rendered = config.cameras.iter().map(|c| render(world, c, &pose, &persons));
+                let first = rendered.next().expect("a dataset has cameras");
+                let depth = first.depth;
+                let frames = std::iter::once(first.rgb).chain(rendered.map(|f| f.rgb)).collect();
                 let annotated = rng.chance(config.annotated_fraction);
                 let occupancy = annotated.then(|| crop_occupancy(world, &pose, &config.grid, &persons));
                 let t = &config.trajectory;
                 let trajectory = Trajectory::from_world_path(&pose, &run.poses[i..], t.spacing, t.waypoints)
                     .expect("executed poses are finite and non-empty");
                 let pedestrians = persons.iter().map(|p| [p.position[0], p.position[1], p.radius]).collect();
-                SimStep { time: i as f64 * dt, pose, pedestrians, frames, trajectory, occupancy }
+                SimStep { time: i as f64 * dt, pose, pedestrians, frames, depth, trajectory, occupancy }
             })
             .collect();
         let qa = draft_qa(config, world, &steps, rng);
@@ -370,8 +375,7 @@ fn draft_qa(config: &DataConfig, world: &VoxelWorld, steps: &[SimStep], rng: &mu
             let s = rng.below(steps.len() as u64) as usize;
             let step = &steps[s];
             let camera = &config.cameras[0];
-            let depth = render(world, camera, &step.pose, &[]).depth;
-            let visible = visible_objects(world, camera, &step.pose, &depth);
+            let visible = visible_objects(world, camera, &step.pose, &step.depth);
             if let Some((question, answer)) =
                 image_qa(world, &visible, step.occupancy.as_ref(), &config.grid, rng)
             {
