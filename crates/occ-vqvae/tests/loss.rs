@@ -81,6 +81,9 @@ fn bce_matches_the_spec_vector_and_is_stable() {
     assert!((loss - 200.0).abs() < 1e-3, "{loss}");
 }
 
+/// A loss of logits and labels.
+type Loss = dyn Fn(Tensor<1>, Tensor<1>) -> Tensor<1>;
+
 /// Central finite differences of `f` at `x`, per element.
 fn finite_differences(f: &dyn Fn(&[f32]) -> f32, x: &[f32], h: f32) -> Vec<f32> {
     (0..x.len())
@@ -105,12 +108,10 @@ fn gradients_match_finite_differences() {
     // Distinct errors (no ties) so the sorted order is stable under the small perturbation.
     let x = [1.5f32, -0.3, 0.8, -2.0, 0.1, 0.45];
     let labels = [1.0f32, 0.0, 0.0, 1.0, 1.0, 0.0];
-    let value = |loss: &dyn Fn(Tensor<1>, Tensor<1>) -> Tensor<1>, x: &[f32]| {
-        scalar(loss(tensor1(x, &device()), tensor1(&labels, &device())))
-    };
+    let value = |loss: &Loss, x: &[f32]| scalar(loss(tensor1(x, &device()), tensor1(&labels, &device())));
     let bce = |l: Tensor<1>, y: Tensor<1>| bce_with_logits(l, y);
     let lovasz = |l: Tensor<1>, y: Tensor<1>| lovasz_hinge_flat(l, y);
-    let cases: [(&str, &dyn Fn(Tensor<1>, Tensor<1>) -> Tensor<1>); 2] = [("bce", &bce), ("lovasz", &lovasz)];
+    let cases: [(&str, &Loss); 2] = [("bce", &bce), ("lovasz", &lovasz)];
     for (name, loss) in cases {
         let numeric = finite_differences(&|x| value(loss, x), &x, 1e-3);
         let analytic = autodiff_gradient(
