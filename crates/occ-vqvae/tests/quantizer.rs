@@ -85,7 +85,7 @@ fn dead_codes_are_reinitialised_from_batch_latents() {
     let (quantizer, z) = setup(&device);
     let before = values(quantizer.codebook.val());
     let counts = quantizer.usage(quantizer.nearest(z.clone()));
-    assert!(counts.iter().any(|&k| k == 0), "some codes are unused at this scale");
+    assert!(counts.contains(&0), "some codes are unused at this scale");
     let after_q = quantizer.reinit_dead(&counts, z.clone(), 1);
     let after = values(after_q.codebook.val());
     let zv = values(z.clone().permute([0, 2, 3, 1]).reshape([30, 4]));
