@@ -1,7 +1,8 @@
-//! The occupancy VQ-VAE of SPAN-Nav ("ED initialisation"): its losses and vector quantizer
-//! first; the encoder, decoder and pretraining loop build on them.
+//! The occupancy VQ-VAE of SPAN-Nav ("ED initialisation"): losses, vector quantizer and the
+//! encoder/decoder; the pretraining loop builds on them.
 //!
 //! Occupancy tensors are `[batch, Z, X, Y]` (height slices as channels), 1 = occupied.
 
 pub mod loss;
+pub mod model;
 pub mod quantizer;
