@@ -1,8 +1,9 @@
-//! The occupancy VQ-VAE of SPAN-Nav ("ED initialisation"): losses, vector quantizer and the
-//! encoder/decoder; the pretraining loop builds on them.
+//! The occupancy VQ-VAE of SPAN-Nav ("ED initialisation"): losses, vector quantizer,
+//! encoder/decoder and the pretraining step; the `train vqvae` command drives them.
 //!
 //! Occupancy tensors are `[batch, Z, X, Y]` (height slices as channels), 1 = occupied.
 
 pub mod loss;
 pub mod model;
+pub mod pretrain;
 pub mod quantizer;
