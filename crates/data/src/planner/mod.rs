@@ -9,9 +9,19 @@
 //! positive product means the corner moves away. The controller uses the closing condition
 //! `(p^o − p^c)ᵀ v_rel > 0`, which is what the text means.
 //!
-//! One addition to the paper: at each re-plan, pedestrians standing still within view block the
-//! roadmap edges near them, so the A* guide leads around a person who stopped in the robot's way
-//! (otherwise the VO controller, which only avoids, and the person, who waits, deadlock).
+//! Additions the paper does not describe, all in [`FollowingConfig`], each needed for episodes in
+//! cluttered, crowded scenes to finish:
+//! * at each re-plan, pedestrians standing still within view block the roadmap edges near them,
+//!   so the A* guide leads around a person who stopped in the robot's way (otherwise the VO
+//!   controller, which only avoids, and the person, who waits, deadlock);
+//! * a new A* route replaces the one being followed only when clearly cheaper or when the old
+//!   one became unusable (near-equal routes would otherwise alternate every re-plan);
+//! * a robot that has neither moved nor turned for a while backs away from obstacles for a few
+//!   steps (the objective has no term that gets it out of a corner);
+//! * an observation from (almost) the pose of the previous one is skipped.
+//!
+//! The robot may also reverse slowly (`RobotConfig::max_reverse_speed`), and a goal almost
+//! straight behind keeps the current turning direction (`ControllerConfig::behind_angle`).
 
 mod astar;
 mod config;
