@@ -20,5 +20,5 @@ pub mod world;
 pub use camera::{CameraMount, CameraSpec};
 pub use grid::{AxisSpec, GridSpec, Voxel};
 pub use occupancy::{OccupancyGrid, Overlap};
-pub use pose::{Pose2, wrap_angle};
+pub use pose::{Placement, Pose2, wrap_angle};
 pub use trajectory::{Trajectory, Waypoint};

@@ -64,20 +64,44 @@ impl Pose2 {
     }
 
     /// Maps a point from this pose's frame to the parent frame (egocentric → world).
-    pub fn transform_point(&self, [px, py]: [f64; 2]) -> [f64; 2] {
-        let (s, c) = self.yaw.sin_cos();
-        [self.x + c * px - s * py, self.y + s * px + c * py]
+    pub fn transform_point(&self, p: [f64; 2]) -> [f64; 2] {
+        Placement::new(self).to_world(p)
     }
 
     /// Maps a point from the parent frame into this pose's frame (world → egocentric).
-    pub fn inverse_transform_point(&self, [px, py]: [f64; 2]) -> [f64; 2] {
-        let (s, c) = self.yaw.sin_cos();
-        let (dx, dy) = (px - self.x, py - self.y);
-        [c * dx + s * dy, -s * dx + c * dy]
+    pub fn inverse_transform_point(&self, p: [f64; 2]) -> [f64; 2] {
+        Placement::new(self).to_body(p)
     }
 
     /// Euclidean distance between the positions of two poses.
     pub fn distance(&self, other: &Pose2) -> f64 {
         (self.x - other.x).hypot(self.y - other.y)
+    }
+}
+
+/// A pose with its rotation's sine and cosine computed once, for repeated frame changes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    pub x: f64,
+    pub y: f64,
+    pub sin: f64,
+    pub cos: f64,
+}
+
+impl Placement {
+    pub fn new(pose: &Pose2) -> Self {
+        let (sin, cos) = pose.yaw.sin_cos();
+        Self { x: pose.x, y: pose.y, sin, cos }
+    }
+
+    /// Robot-frame point to world.
+    pub fn to_world(&self, [bx, by]: [f64; 2]) -> [f64; 2] {
+        [self.x + self.cos * bx - self.sin * by, self.y + self.sin * bx + self.cos * by]
+    }
+
+    /// World point to robot frame.
+    pub fn to_body(&self, [px, py]: [f64; 2]) -> [f64; 2] {
+        let (dx, dy) = (px - self.x, py - self.y);
+        [self.cos * dx + self.sin * dy, -self.sin * dx + self.cos * dy]
     }
 }

@@ -10,12 +10,12 @@ use std::time::{Duration, Instant};
 use super::config::PlannerConfig;
 use super::crowd::{Crowd, MovingDisc};
 use super::distance::clearance;
-use super::footprint::{Footprint, Placement};
+use super::footprint::Footprint;
 use super::known::KnownMap;
 use super::map2::Map2;
 use super::roadmap::{EdgeRules, Roadmap, clear_segment, link_cost, segment_point_distance};
 use super::vo::{Controller, Decision, Situation, integrate};
-use crate::pose::{Pose2, wrap_angle};
+use crate::pose::{Placement, Pose2, wrap_angle};
 use crate::rng::Rng;
 
 /// A scene prepared for planning: the true traversability map, its distance field and the

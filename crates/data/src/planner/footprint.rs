@@ -2,34 +2,7 @@
 //! centred on the robot pose, and its geometry against maps and discs.
 
 use super::map2::Map2;
-use crate::pose::Pose2;
-
-/// A pose with its rotation's sine and cosine computed once, for repeated frame changes.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Placement {
-    pub x: f64,
-    pub y: f64,
-    pub sin: f64,
-    pub cos: f64,
-}
-
-impl Placement {
-    pub fn new(pose: &Pose2) -> Self {
-        let (sin, cos) = pose.yaw.sin_cos();
-        Self { x: pose.x, y: pose.y, sin, cos }
-    }
-
-    /// Robot-frame point to world.
-    pub fn to_world(&self, [bx, by]: [f64; 2]) -> [f64; 2] {
-        [self.x + self.cos * bx - self.sin * by, self.y + self.sin * bx + self.cos * by]
-    }
-
-    /// World point to robot frame.
-    pub fn to_body(&self, [px, py]: [f64; 2]) -> [f64; 2] {
-        let (dx, dy) = (px - self.x, py - self.y);
-        [self.cos * dx + self.sin * dy, -self.sin * dx + self.cos * dy]
-    }
-}
+use crate::pose::{Placement, Pose2};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Footprint {

@@ -34,6 +34,7 @@ mod map2;
 mod roadmap;
 mod vo;
 
+pub use crate::pose::Placement;
 pub use astar::{AStar, GraphPath};
 pub use config::{
     ControllerConfig, Drive, EpisodeConfig, KnownMapConfig, PlannerConfig, RoadmapConfig, RobotConfig,
@@ -41,7 +42,7 @@ pub use config::{
 pub use crowd::{Crowd, MovingDisc, Walker, Walkers};
 pub use distance::{CappedDistance, clearance, dt1d, edt};
 pub use episode::{GuidePath, Knowledge, Outcome, PlannedEpisode, PlannerMap, Profile};
-pub use footprint::{Cover, Footprint, Placement};
+pub use footprint::{Cover, Footprint};
 pub use known::{Cell, KnownMap, ReceptiveField};
 pub use map2::{Map2, traversability};
 pub use roadmap::{

@@ -4,9 +4,9 @@
 
 use super::config::{ControllerConfig, Drive, RobotConfig};
 use super::crowd::MovingDisc;
-use super::footprint::{Footprint, Placement};
+use super::footprint::Footprint;
 use super::map2::Map2;
-use crate::pose::{Pose2, wrap_angle};
+use crate::pose::{Placement, Pose2, wrap_angle};
 
 /// A velocity command in the robot frame: `vx` forward and `vy` left in m/s, `omega` in rad/s.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -19,14 +19,8 @@ pub struct Command {
 /// The pose reached from `pose` after `t` seconds of constant body-frame command `u` (exact
 /// integration on SE(2)).
 pub fn integrate(pose: &Pose2, u: &Command, t: f64) -> Pose2 {
-    let turn = u.omega * t;
-    let (dx, dy) = if turn.abs() < 1e-9 {
-        (u.vx * t, u.vy * t)
-    } else {
-        let (s, c) = turn.sin_cos();
-        ((u.vx * s + u.vy * (c - 1.0)) / u.omega, (u.vx * (1.0 - c) + u.vy * s) / u.omega)
-    };
-    pose.compose(&Pose2::new(dx, dy, turn))
+    let end = integrate_at(&Placement::new(pose), u, t);
+    Pose2::new(end.x, end.y, pose.yaw + u.omega * t)
 }
 
 /// [`integrate`] from a placement, as a placement: one sine and cosine (of the turn) instead of
