@@ -5,11 +5,11 @@ use burn::prelude::*;
 use burn::tensor::activation;
 
 /// Binary cross-entropy with logits, mean over every element:
-/// `mean(max(x, 0) − x·z + log(1 + exp(−|x|)))`, stable for any logit. `targets` are 0/1 floats
-/// of the same shape. Returns a `[1]` tensor.
+/// `mean(softplus(x) − x·z)` (= `max(x, 0) − x·z + log(1 + exp(−|x|))`), stable for any logit and
+/// with the exact gradient `σ(x) − z` everywhere, `x = 0` included. `targets` are 0/1 floats of
+/// the same shape. Returns a `[1]` tensor.
 pub fn bce_with_logits<const D: usize>(logits: Tensor<D>, targets: Tensor<D>) -> Tensor<1> {
-    let softplus_neg_abs = logits.clone().abs().neg().exp().add_scalar(1.0).log();
-    (logits.clone().clamp_min(0.0) - logits * targets + softplus_neg_abs).mean()
+    (activation::softplus(logits.clone(), 1.0) - logits * targets).mean()
 }
 
 /// The Lovász extension's gradient for labels sorted by decreasing error, `[P]`:

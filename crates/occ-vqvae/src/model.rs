@@ -10,34 +10,85 @@ use burn::tensor::activation;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
+use data::config::{Invalid, Validate, require_finite};
+use serde::{Deserialize, Serialize};
+
 use crate::quantizer::{Quantized, QuantizerConfig, VectorQuantizer};
 
-#[derive(Config, Debug)]
+/// The architecture; a `[vqvae.model]` table in a training config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct VqVaeConfig {
     /// `Z`: height slices, the input and output channels.
-    #[config(default = 16)]
     pub height_slices: usize,
     /// `[X, Y]`: the grid's horizontal size in cells (the decoder restores it exactly).
-    #[config(default = "[120, 80]")]
     pub grid: [usize; 2],
     /// Base channel count.
-    #[config(default = 32)]
     pub channels: usize,
     /// Channel multiplier per level; each level after the first halves the resolution.
-    #[config(default = "vec![1, 2, 4]")]
     pub channel_mult: Vec<usize>,
     /// ResNet blocks per level.
-    #[config(default = 1)]
     pub res_blocks: usize,
     /// `C_z`: latent channels.
-    #[config(default = 64)]
     pub latent_dim: usize,
     /// Codebook size `K`.
-    #[config(default = 512)]
     pub codes: usize,
     /// `β` of the commitment loss.
-    #[config(default = 1.0)]
     pub beta: f64,
+}
+
+impl Default for VqVaeConfig {
+    fn default() -> Self {
+        Self {
+            height_slices: 16,
+            grid: [120, 80],
+            channels: 32,
+            channel_mult: vec![1, 2, 4],
+            res_blocks: 1,
+            latent_dim: 64,
+            codes: 512,
+            beta: 1.0,
+        }
+    }
+}
+
+impl Validate for VqVaeConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        let counts = [
+            ("height_slices", self.height_slices),
+            ("grid", self.grid[0].min(self.grid[1])),
+            ("channels", self.channels),
+            ("res_blocks", self.res_blocks),
+            ("latent_dim", self.latent_dim),
+            ("codes", self.codes),
+        ];
+        for (key, n) in counts {
+            if n == 0 {
+                return Err(Invalid::new(key, "expected at least 1"));
+            }
+        }
+        if self.channel_mult.is_empty() || self.channel_mult.contains(&0) {
+            return Err(Invalid::new("channel_mult", "expected a non-empty list of multipliers >= 1"));
+        }
+        for &m in &self.channel_mult {
+            let c = self.channels * m;
+            if !c.is_multiple_of(norm_groups(c)) {
+                return Err(Invalid::new(
+                    "channels",
+                    format!(
+                        "a level has {c} channels, which GroupNorm cannot split into {} groups \
+                         (C / 4 groups up to 32 channels, then 32)",
+                        norm_groups(c)
+                    ),
+                ));
+            }
+        }
+        require_finite("beta", self.beta)?;
+        if self.beta < 0.0 {
+            return Err(Invalid::new("beta", format!("expected a number >= 0, got {}", self.beta)));
+        }
+        Ok(())
+    }
 }
 
 fn conv3(c_in: usize, c_out: usize, stride: usize, device: &Device) -> Conv2d {
@@ -47,10 +98,13 @@ fn conv3(c_in: usize, c_out: usize, stride: usize, device: &Device) -> Conv2d {
         .init(device)
 }
 
+fn norm_groups(channels: usize) -> usize {
+    if channels <= 32 { (channels / 4).max(1) } else { 32 }
+}
+
 /// OccWorld's `Normalize`: `C / 4` groups up to 32 channels, then 32 groups; eps 1e-6.
 fn norm(channels: usize, device: &Device) -> GroupNorm {
-    let groups = if channels <= 32 { (channels / 4).max(1) } else { 32 };
-    GroupNormConfig::new(groups, channels).with_epsilon(1e-6).init(device)
+    GroupNormConfig::new(norm_groups(channels), channels).with_epsilon(1e-6).init(device)
 }
 
 /// `x' + conv2(silu(norm2(conv1(silu(norm1(x))))))`, `x'` a 1×1 projection when channels change.

@@ -114,6 +114,7 @@ impl VectorQuantizer {
             flat.into_data().convert::<f32>().try_to_vec::<f32>().expect("converted to f32");
         let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
         let beta = self.beta;
+        let codes_trainable = self.codebook.val().is_require_grad();
         let codebook = self.codebook.map(|codes| {
             let device = codes.device();
             let k = codes.dims()[0];
@@ -126,7 +127,9 @@ impl VectorQuantizer {
                 let cell = (state % n as u64) as usize;
                 values[code * c..(code + 1) * c].copy_from_slice(&latents[cell * c..(cell + 1) * c]);
             }
-            Tensor::from_data(TensorData::new(values, [k, c]), &device)
+            let replaced = Tensor::from_data(TensorData::new(values, [k, c]), &device);
+            // A fresh tensor does not track gradients: keep the codebook trainable.
+            if codes_trainable { replaced.require_grad() } else { replaced }
         });
         Self { codebook, beta }
     }

@@ -126,3 +126,41 @@ fn gradients_match_finite_differences() {
         }
     }
 }
+
+/// Values and gradients from the PyTorch reference (`scripts/vqvae_reference.py fixtures`),
+/// computed there in float64.
+#[test]
+fn losses_and_gradients_match_the_pytorch_reference() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/fixtures/vqvae-losses.json");
+    let fixture: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let device = Device::flex().autodiff();
+    type Loss = fn(Tensor<4>, Tensor<4>) -> Tensor<1>;
+    let losses: [(&str, Loss); 3] = [
+        ("bce", |x, t| bce_with_logits(x, t)),
+        ("lovasz_per_sample", |x, t| lovasz_hinge(x, t, true)),
+        ("lovasz_whole", |x, t| lovasz_hinge(x, t, false)),
+    ];
+    for case in fixture["cases"].as_array().unwrap() {
+        let name = case["name"].as_str().unwrap();
+        let mut shape: Vec<usize> =
+            case["shape"].as_array().unwrap().iter().map(|d| d.as_u64().unwrap() as usize).collect();
+        while shape.len() < 4 {
+            shape.push(1);
+        }
+        let shape: [usize; 4] = shape.try_into().unwrap();
+        let data = |key: &str| TensorData::new(floats(&case[key]), shape);
+        for (key, loss) in losses {
+            let logits = Tensor::<4>::from_data(data("logits"), &device).require_grad();
+            let labels = Tensor::<4>::from_data(data("labels"), &device);
+            let value = loss(logits.clone(), labels);
+            let grads = value.backward();
+            let got = value.into_scalar::<f32>();
+            let want = case[key].as_f64().unwrap() as f32;
+            assert!((got - want).abs() <= 1e-6 * want.abs().max(1.0), "{name} {key}: {got} vs {want}");
+            let grad = logits.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
+            for (i, (g, w)) in grad.iter().zip(floats(&case[&format!("{key}_grad")])).enumerate() {
+                assert!((g - w).abs() <= 1e-6, "{name} {key} gradient {i}: {g} vs {w}");
+            }
+        }
+    }
+}

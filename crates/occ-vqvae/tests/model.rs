@@ -8,7 +8,7 @@ use occ_vqvae::model::VqVaeConfig;
 #[test]
 fn shapes_follow_the_grid_and_the_downsampling_factor() {
     let device = Device::flex();
-    let model = VqVaeConfig::new().init(&device);
+    let model = VqVaeConfig::default().init(&device);
     let x = Tensor::<4>::random([2, 16, 120, 80], Distribution::Bernoulli(0.2), &device);
     let z = model.encode(x);
     assert_eq!(z.dims(), [2, 64, 30, 20], "f = 4: 120 × 80 → 30 × 20");
@@ -17,7 +17,8 @@ fn shapes_follow_the_grid_and_the_downsampling_factor() {
     assert_eq!(q.indices.dims(), [2, 30, 20]);
     assert_eq!(model.decode(q.z_q).dims(), [2, 16, 120, 80]);
     // Odd sizes come back exactly.
-    let odd = VqVaeConfig::new().with_grid([15, 9]).with_height_slices(4).with_channels(8).with_latent_dim(8);
+    let odd =
+        VqVaeConfig { grid: [15, 9], height_slices: 4, channels: 8, latent_dim: 8, ..VqVaeConfig::default() };
     assert_eq!(odd.sizes(), vec![[15, 9], [8, 5], [4, 3]]);
     let model = odd.init(&device);
     let x = Tensor::<4>::random([1, 4, 15, 9], Distribution::Bernoulli(0.5), &device);
@@ -27,12 +28,14 @@ fn shapes_follow_the_grid_and_the_downsampling_factor() {
 #[test]
 fn one_backward_pass_reaches_encoder_codebook_and_decoder() {
     let device = Device::flex().autodiff();
-    let config = VqVaeConfig::new()
-        .with_grid([24, 16])
-        .with_height_slices(4)
-        .with_channels(8)
-        .with_latent_dim(8)
-        .with_codes(32);
+    let config = VqVaeConfig {
+        grid: [24, 16],
+        height_slices: 4,
+        channels: 8,
+        latent_dim: 8,
+        codes: 32,
+        ..VqVaeConfig::default()
+    };
     let model = config.init(&device);
     let x = Tensor::<4>::random([2, 4, 24, 16], Distribution::Bernoulli(0.3), &device);
     let q = model.quantize(model.encode(x.clone()));

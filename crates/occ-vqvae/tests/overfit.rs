@@ -3,7 +3,7 @@
 
 use burn::prelude::*;
 use occ_vqvae::model::VqVaeConfig;
-use occ_vqvae::pretrain::{LossWeights, Pretrainer, evaluate};
+use occ_vqvae::pretrain::{Evaluation, LossWeights, Pretrainer};
 
 /// Four 4 × 24 × 16 grids: walls, boxes and a table-like slab, different in each.
 fn samples(device: &Device) -> Tensor<4> {
@@ -31,13 +31,15 @@ fn samples(device: &Device) -> Tensor<4> {
 fn overfits_a_small_set() {
     let device = Device::flex().autodiff();
     device.seed(1);
-    let config = VqVaeConfig::new()
-        .with_grid([24, 16])
-        .with_height_slices(4)
-        .with_channels(16)
-        .with_latent_dim(16)
-        .with_codes(64);
-    let mut trainer = Pretrainer::adamw(config.init(&device), LossWeights::new(), 1e-4);
+    let config = VqVaeConfig {
+        grid: [24, 16],
+        height_slices: 4,
+        channels: 16,
+        latent_dim: 16,
+        codes: 64,
+        ..VqVaeConfig::default()
+    };
+    let mut trainer = Pretrainer::adamw(config.init(&device), LossWeights::default(), 1e-4);
     let plain = Device::flex();
     let x = samples(&plain);
     let first = trainer.step(x.clone(), 2e-3);
@@ -45,7 +47,9 @@ fn overfits_a_small_set() {
     for _ in 0..100 {
         last = trainer.step(x.clone(), 2e-3);
     }
-    let (continuous, quantized) = evaluate(&trainer.model.valid(), x);
+    let mut evaluation = Evaluation::default();
+    evaluation.add(&trainer.model.valid(), &trainer.weights, x);
+    let (continuous, quantized) = (evaluation.continuous, evaluation.quantized);
     println!(
         "first {first:?}\nlast {last:?}\nIoU continuous {:.3}, quantized {:.3}",
         continuous.iou(),

@@ -102,3 +102,16 @@ fn dead_codes_are_reinitialised_from_batch_latents() {
     let used_after = after_q.usage(after_q.nearest(z)).iter().filter(|&&k| k > 0).count();
     assert!(used_after >= used_before);
 }
+
+#[test]
+fn reinitialised_codebook_still_learns() {
+    let device = Device::flex().autodiff();
+    let (quantizer, z) = setup(&device);
+    let counts = quantizer.usage(quantizer.nearest(z.clone()));
+    let quantizer = quantizer.reinit_dead(&counts, z.clone(), 1);
+    let grads = quantizer.quantize(z).loss.backward();
+    assert!(
+        quantizer.codebook.val().grad(&grads).is_some(),
+        "the codebook gets gradients after re-initialisation"
+    );
+}

@@ -1,0 +1,10 @@
+//! The library behind the `train` CLI (`vqvae | stage1 | stage2 | export`): optimizer settings
+//! and schedules, global-norm clipping, atomic checkpoints, the run directory contract, and one
+//! module per subcommand.
+
+pub mod checkpoint;
+pub mod clip;
+pub mod optim;
+pub mod progress;
+pub mod run_dir;
+pub mod vqvae;

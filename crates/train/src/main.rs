@@ -1,0 +1,79 @@
+//! `train`: `cargo run --release -p train -- vqvae --config configs/tiny.toml --out runs/vqvae`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use model::backend::BackendKind;
+use train::vqvae::{self, VqVaeArgs};
+
+#[derive(Parser)]
+#[command(
+    name = "train",
+    about = "Train span-nav's models; every subcommand keeps the run-directory contract"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Pretrain the occupancy VQ-VAE on a dataset's occupancy samples.
+    Vqvae {
+        /// Training config (TOML); required unless --resume.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Run directory: config.toml, metrics.jsonl, checkpoints/, report.json, model.safetensors.
+        #[arg(long)]
+        out: PathBuf,
+        /// flex | ndarray | wgpu (wgpu needs `--features wgpu`).
+        #[arg(long, default_value = "flex")]
+        backend: BackendKind,
+        /// Stop after this many steps in all (the schedule stays that of the full run).
+        #[arg(long)]
+        max_steps: Option<u64>,
+        /// Continue from the latest checkpoint in --out.
+        #[arg(long)]
+        resume: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Vqvae { config, out, backend, max_steps, resume } => {
+            pin_default_device(backend);
+            let report = vqvae::run(&VqVaeArgs { config, out: out.clone(), backend, max_steps, resume })?;
+            println!(
+                "{}: {} steps; val IoU {:.4} continuous, {:.4} quantized; codebook perplexity {:.1}, usage {:.1}%",
+                out.display(),
+                report.steps,
+                report.val_iou,
+                report.val_iou_quantized,
+                report.codebook_perplexity,
+                100.0 * report.codebook_usage
+            );
+        }
+    }
+    Ok(())
+}
+
+/// burn falls back to `Device::default()` where it has no device at hand (loading optimizer
+/// state does), and that is wgpu whenever wgpu is compiled in. Point it at the chosen backend.
+fn pin_default_device(backend: BackendKind) {
+    if std::env::var_os("BURN_DEVICE").is_none() {
+        // SAFETY: called at the start of `main`, before any other thread exists.
+        unsafe { std::env::set_var("BURN_DEVICE", backend.name()) };
+    }
+}

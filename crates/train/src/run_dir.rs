@@ -1,0 +1,183 @@
+//! The run directory every `train` subcommand keeps:
+//!
+//! ```text
+//! <out>/config.toml     the config as used (defaults filled in)
+//! <out>/metrics.jsonl   one JSON object per logging step (and per validation)
+//! <out>/checkpoints/    step-NNNNNNNN/ directories, atomic, last k kept
+//! <out>/report.json     final metrics, written when the run ends
+//! ```
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::Serialize;
+use serde_json::Value;
+
+use crate::checkpoint::Checkpoints;
+
+pub const CONFIG_FILE: &str = "config.toml";
+pub const METRICS_FILE: &str = "metrics.jsonl";
+pub const REPORT_FILE: &str = "report.json";
+pub const CHECKPOINTS_DIR: &str = "checkpoints";
+
+/// A run's output directory.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    root: PathBuf,
+}
+
+impl RunDir {
+    /// A new run in `root`: refuses a directory that already holds one.
+    pub fn create(root: &Path) -> Result<Self> {
+        let run = Self { root: root.to_owned() };
+        for name in [CONFIG_FILE, METRICS_FILE, CHECKPOINTS_DIR] {
+            if run.root.join(name).exists() {
+                bail!(
+                    "{}: already holds a run ({name} exists); pass --resume to continue it or choose another --out",
+                    root.display()
+                );
+            }
+        }
+        fs::create_dir_all(root).with_context(|| format!("{}: cannot create", root.display()))?;
+        Ok(run)
+    }
+
+    /// An existing run in `root`, to resume.
+    pub fn open(root: &Path) -> Result<Self> {
+        if !root.join(CONFIG_FILE).is_file() {
+            bail!("{}: no run to resume ({CONFIG_FILE} is missing)", root.display());
+        }
+        Ok(Self { root: root.to_owned() })
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    pub fn config_path(&self) -> PathBuf {
+        self.root.join(CONFIG_FILE)
+    }
+
+    pub fn checkpoints(&self, keep: usize) -> Checkpoints {
+        Checkpoints::new(self.root.join(CHECKPOINTS_DIR), keep)
+    }
+
+    /// Writes `config.toml` (atomically).
+    pub fn write_config(&self, toml_text: &str) -> Result<()> {
+        write_atomic(&self.config_path(), toml_text.as_bytes())
+    }
+
+    /// Writes `report.json` (atomically).
+    pub fn write_report(&self, report: &impl Serialize) -> Result<()> {
+        let text = serde_json::to_string_pretty(report)? + "\n";
+        write_atomic(&self.root.join(REPORT_FILE), text.as_bytes())
+    }
+
+    /// The metrics log, opened for appending. With `resume_step`, records of steps after it
+    /// (written after the checkpoint the run resumes from) are dropped first, so the log reads as
+    /// one uninterrupted run.
+    pub fn metrics(&self, resume_step: Option<u64>) -> Result<MetricsLog> {
+        let path = self.root.join(METRICS_FILE);
+        if let Some(step) = resume_step
+            && path.exists()
+        {
+            let text =
+                fs::read_to_string(&path).with_context(|| format!("{}: cannot read", path.display()))?;
+            let mut kept = String::new();
+            for (i, line) in text.lines().enumerate() {
+                let record: Value = serde_json::from_str(line)
+                    .with_context(|| format!("{}: line {}: malformed JSON", path.display(), i + 1))?;
+                let at = record.get("step").and_then(Value::as_u64).with_context(|| {
+                    format!("{}: line {}: expected an unsigned `step`", path.display(), i + 1)
+                })?;
+                if at <= step {
+                    kept.push_str(line);
+                    kept.push('\n');
+                }
+            }
+            write_atomic(&path, kept.as_bytes())?;
+        }
+        let file = fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .with_context(|| format!("{}: cannot open", path.display()))?;
+        Ok(MetricsLog { path, file })
+    }
+}
+
+/// `metrics.jsonl`: one JSON object per line, flushed as written.
+#[derive(Debug)]
+pub struct MetricsLog {
+    path: PathBuf,
+    file: fs::File,
+}
+
+impl MetricsLog {
+    pub fn append(&mut self, record: &Value) -> Result<()> {
+        let mut line = serde_json::to_string(record)?;
+        line.push('\n');
+        self.file
+            .write_all(line.as_bytes())
+            .and_then(|()| self.file.flush())
+            .with_context(|| format!("{}: cannot append", self.path.display()))
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let name = path.file_name().and_then(|n| n.to_str()).context("path without a file name")?;
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    fs::write(&tmp, bytes).with_context(|| format!("{}: cannot write", tmp.display()))?;
+    fs::rename(&tmp, path).with_context(|| format!("{}: cannot move into place", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::json;
+
+    use super::*;
+
+    #[test]
+    fn a_fresh_run_refuses_an_occupied_directory_and_resume_needs_one() {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("run");
+        assert!(RunDir::open(&out).unwrap_err().to_string().contains("no run to resume"));
+        let run = RunDir::create(&out).unwrap();
+        run.write_config("seed = 1\n").unwrap();
+        let err = RunDir::create(&out).unwrap_err().to_string();
+        assert!(err.contains("--resume") && err.contains("config.toml"), "{err}");
+        assert_eq!(RunDir::open(&out).unwrap().root(), out);
+    }
+
+    #[test]
+    fn resuming_drops_metrics_written_after_the_checkpoint() {
+        let tmp = tempfile::tempdir().unwrap();
+        let run = RunDir::create(tmp.path()).unwrap();
+        let mut log = run.metrics(None).unwrap();
+        for step in [10, 20, 30] {
+            log.append(&json!({ "step": step, "loss": 1.0 })).unwrap();
+        }
+        drop(log);
+        let mut log = run.metrics(Some(20)).unwrap();
+        log.append(&json!({ "step": 30, "loss": 0.5 })).unwrap();
+        let text = fs::read_to_string(tmp.path().join(METRICS_FILE)).unwrap();
+        let steps: Vec<(u64, f64)> = text
+            .lines()
+            .map(|l| serde_json::from_str::<Value>(l).unwrap())
+            .map(|v| (v["step"].as_u64().unwrap(), v["loss"].as_f64().unwrap()))
+            .collect();
+        assert_eq!(steps, vec![(10, 1.0), (20, 1.0), (30, 0.5)]);
+    }
+
+    #[test]
+    fn a_malformed_metrics_line_is_named_on_resume() {
+        let tmp = tempfile::tempdir().unwrap();
+        let run = RunDir::create(tmp.path()).unwrap();
+        fs::write(tmp.path().join(METRICS_FILE), "{\"step\": 1}\nnot json\n").unwrap();
+        let err = format!("{:#}", run.metrics(Some(5)).unwrap_err());
+        assert!(err.contains("metrics.jsonl: line 2"), "{err}");
+    }
+}

@@ -1,0 +1,8 @@
+//! `train vqvae`: pretraining of the occupancy VQ-VAE on a dataset's occupancy samples.
+
+pub mod config;
+pub mod samples;
+pub mod trainer;
+
+pub use config::{TrainConfig, VqVaeRun};
+pub use trainer::{VqVaeArgs, VqVaeReport, run};

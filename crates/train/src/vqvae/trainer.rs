@@ -1,0 +1,404 @@
+//! The `train vqvae` loop: batches from the training split in a per-epoch shuffled order, AdamW
+//! with warmup + cosine, global-norm clipping, dead-code re-initialisation, validation IoU each
+//! epoch, atomic checkpoints and an exact `--resume`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use burn::prelude::*;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use data::config::load_toml;
+use data::dataset::Dataset;
+use model::backend::BackendKind;
+use occ_vqvae::model::OccVqVae;
+use occ_vqvae::pretrain::{Evaluation, Pretrainer, StepLosses};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+use super::config::TrainConfig;
+use super::samples::{epoch_order, occupancy_batch, occupancy_by_split, split_samples};
+use crate::checkpoint::TrainState;
+use crate::clip::clip_global_norm;
+use crate::progress::step_bar;
+use crate::run_dir::{MetricsLog, RunDir};
+
+/// The final weights in the run directory, for the stages that start from the VQ-VAE.
+pub const WEIGHTS_FILE: &str = "model.safetensors";
+const MODEL_CHECKPOINT: &str = "model.bpk";
+const OPTIMIZER_CHECKPOINT: &str = "optimizer.bpk";
+/// Code choices since the last dead-code re-initialisation, so a resumed run re-initialises
+/// exactly the codes the uninterrupted one would.
+const CODE_COUNTS_CHECKPOINT: &str = "code_counts.json";
+
+/// What `train vqvae` was asked to do.
+#[derive(Debug, Clone)]
+pub struct VqVaeArgs {
+    /// The config file; required for a new run, optional with `resume` (then it must equal the
+    /// run's `config.toml`).
+    pub config: Option<PathBuf>,
+    pub out: PathBuf,
+    pub backend: BackendKind,
+    /// Stop once this many steps are done (the schedule stays that of the full run).
+    pub max_steps: Option<u64>,
+    pub resume: bool,
+}
+
+/// `report.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VqVaeReport {
+    pub backend: BackendKind,
+    pub steps: u64,
+    pub total_steps: u64,
+    pub epochs: f64,
+    pub train_samples: usize,
+    pub val_samples: usize,
+    /// Wall time of this invocation's training steps (validation excluded), seconds.
+    pub train_seconds: f64,
+    pub samples_per_second: f64,
+    pub val_loss: f32,
+    pub val_bce: f32,
+    pub val_lovasz: f32,
+    pub val_vq: f32,
+    /// Occupied-class IoU of the decoded continuous latent.
+    pub val_iou: f64,
+    /// Occupied-class IoU of the decoded quantized latent.
+    pub val_iou_quantized: f64,
+    pub val_free_iou: f64,
+    pub val_free_iou_quantized: f64,
+    /// Mean of the occupied and free IoU.
+    pub val_miou: f64,
+    pub val_miou_quantized: f64,
+    pub codebook_perplexity: f64,
+    pub codebook_usage: f64,
+}
+
+/// The run's config, directory and starting point.
+struct Setup {
+    config: TrainConfig,
+    config_path: PathBuf,
+    run: RunDir,
+    resume_from: Option<PathBuf>,
+}
+
+fn setup(args: &VqVaeArgs, dataset_check: impl FnOnce(&TrainConfig, &Path) -> Result<()>) -> Result<Setup> {
+    if args.resume {
+        let run = RunDir::open(&args.out)?;
+        let config_path = run.config_path();
+        let used: TrainConfig = load_toml(&config_path)?;
+        if let Some(given) = &args.config {
+            let config: TrainConfig = load_toml(given)?;
+            if config != used {
+                bail!(
+                    "{}: differs from {}, the config the run started with; resume without --config or with that file",
+                    given.display(),
+                    config_path.display()
+                );
+            }
+        }
+        dataset_check(&used, &config_path)?;
+        let (_, checkpoint) = run.checkpoints(used.vqvae.keep_checkpoints).latest_or_error()?;
+        Ok(Setup { config: used, config_path, run, resume_from: Some(checkpoint) })
+    } else {
+        let config_path = args.config.clone().context("--config is required to start a run")?;
+        let config: TrainConfig = load_toml(&config_path)?;
+        dataset_check(&config, &config_path)?;
+        let run = RunDir::create(&args.out)?;
+        run.write_config(&toml::to_string(&config)?)?;
+        Ok(Setup { config, config_path, run, resume_from: None })
+    }
+}
+
+/// The dataset must have the grid the model is built for.
+fn check_grid(config: &TrainConfig, config_path: &Path, dataset: &Dataset) -> Result<()> {
+    let [z, x, y] = dataset.manifest().grid.shape_zxy();
+    let model = &config.vqvae.model;
+    if model.height_slices != z || model.grid != [x, y] {
+        bail!(
+            "{}: key `vqvae.model`: height_slices = {} and grid = {:?}, but dataset {} has {z} height slices \
+             and a [{x}, {y}] grid",
+            config_path.display(),
+            model.height_slices,
+            model.grid,
+            dataset.root().display()
+        );
+    }
+    Ok(())
+}
+
+/// Validation of `model` over `samples` in batches of `batch_size`.
+fn validate(
+    model: &OccVqVae,
+    pretrainer: &Pretrainer,
+    dataset: &Dataset,
+    samples: &[u64],
+    batch_size: usize,
+    device: &Device,
+) -> Result<Evaluation> {
+    let mut evaluation = Evaluation::default();
+    for batch in samples.chunks(batch_size) {
+        evaluation.add(model, &pretrainer.weights, occupancy_batch(dataset, batch, device)?);
+    }
+    Ok(evaluation)
+}
+
+fn losses_json(prefix: &str, l: &StepLosses) -> serde_json::Map<String, serde_json::Value> {
+    let mut map = serde_json::Map::new();
+    for (name, v) in [("loss", l.loss), ("bce", l.bce), ("lovasz", l.lovasz), ("vq", l.vq)] {
+        map.insert(format!("{prefix}{name}"), json!(v));
+    }
+    map
+}
+
+fn log_validation(log: &mut MetricsLog, step: u64, epoch: u64, e: &Evaluation) -> Result<()> {
+    let mut record = losses_json("", &e.mean_losses());
+    record.insert("kind".into(), json!("val"));
+    record.insert("step".into(), json!(step));
+    record.insert("epoch".into(), json!(epoch));
+    for (name, v) in [
+        ("iou", e.continuous.iou()),
+        ("iou_quantized", e.quantized.iou()),
+        ("free_iou", e.continuous.free_iou()),
+        ("free_iou_quantized", e.quantized.free_iou()),
+        ("codebook_perplexity", e.codebook_perplexity()),
+        ("codebook_usage", e.codebook_usage()),
+    ] {
+        record.insert(name.into(), json!(v));
+    }
+    log.append(&record.into())
+}
+
+/// Mean of the loss terms over a logging window.
+#[derive(Default)]
+struct Window {
+    sums: [f64; 4],
+    grad_norm: f64,
+    steps: u64,
+    started: Option<Instant>,
+}
+
+impl Window {
+    /// Starts the window's clock unless it runs already.
+    fn begin(&mut self) {
+        self.started.get_or_insert_with(Instant::now);
+    }
+
+    fn add(&mut self, l: &StepLosses, grad_norm: f64) {
+        for (s, v) in self.sums.iter_mut().zip([l.loss, l.bce, l.lovasz, l.vq]) {
+            *s += f64::from(v);
+        }
+        self.grad_norm += grad_norm;
+        self.steps += 1;
+    }
+
+    fn mean(&self) -> StepLosses {
+        let n = self.steps.max(1) as f64;
+        let [loss, bce, lovasz, vq] = self.sums.map(|s| (s / n) as f32);
+        StepLosses { loss, bce, lovasz, vq }
+    }
+}
+
+fn save_checkpoint(
+    run: &RunDir,
+    keep: usize,
+    pretrainer: &Pretrainer,
+    state: &TrainState,
+    code_counts: &[u64],
+) -> Result<()> {
+    let config_text = std::fs::read_to_string(run.config_path())
+        .with_context(|| format!("{}: cannot read", run.config_path().display()))?;
+    run.checkpoints(keep).save(state.step, |dir| {
+        pretrainer.model.clone().save_file(dir.join(MODEL_CHECKPOINT))?;
+        pretrainer.optimizer.save(dir.join(OPTIMIZER_CHECKPOINT))?;
+        state.save(dir)?;
+        std::fs::write(dir.join(CODE_COUNTS_CHECKPOINT), serde_json::to_string(code_counts)?)?;
+        std::fs::write(dir.join(crate::run_dir::CONFIG_FILE), &config_text)?;
+        Ok(())
+    })?;
+    Ok(())
+}
+
+/// Runs `train vqvae`; returns what it wrote to `report.json`.
+pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
+    let mut opened: Option<Dataset> = None;
+    let Setup { config, config_path, run, resume_from } = setup(args, |config, path| {
+        let dataset =
+            Dataset::open(&config.dataset).with_context(|| format!("{}: key `dataset`", path.display()))?;
+        check_grid(config, path, &dataset)?;
+        opened = Some(dataset);
+        Ok(())
+    })?;
+    let dataset = opened.expect("opened by the check");
+    let vq = &config.vqvae;
+    let splits: BTreeMap<String, Vec<u64>> = occupancy_by_split(&dataset)?;
+    let train = split_samples(&splits, "train", &dataset)?;
+    let val = split_samples(&splits, "val", &dataset)?;
+    if train.len() < vq.batch_size {
+        bail!(
+            "{}: key `vqvae.batch_size` = {} exceeds the {} training samples of {}",
+            config_path.display(),
+            vq.batch_size,
+            train.len(),
+            dataset.root().display()
+        );
+    }
+    let steps_per_epoch = (train.len() / vq.batch_size) as u64;
+    let total_steps = steps_per_epoch * vq.epochs;
+    let end = args.max_steps.map_or(total_steps, |m| m.min(total_steps));
+    let schedule = vq.optim.schedule(total_steps);
+
+    let inference = args.backend.device()?;
+    let device = inference.clone().autodiff();
+    device.seed(config.seed);
+    // Parameters initialise lazily from the device's generator: draw them all now, right after
+    // seeding, so nothing else that draws numbers can change them.
+    let model = vq.model.init(&device).materialize();
+    let mut pretrainer = Pretrainer::adamw(model, vq.loss.clone(), vq.optim.weight_decay);
+    let mut start = 0;
+    let mut code_counts = vec![0u64; vq.model.codes];
+    if let Some(checkpoint) = &resume_from {
+        let state = TrainState::load(checkpoint)?;
+        if state.seed != config.seed {
+            bail!("{}: seed {} differs from the config's {}", checkpoint.display(), state.seed, config.seed);
+        }
+        let model_path = checkpoint.join(MODEL_CHECKPOINT);
+        pretrainer.model = pretrainer
+            .model
+            .try_load_file(&model_path)
+            .with_context(|| format!("{}: cannot load the model", model_path.display()))?;
+        let optimizer_path = checkpoint.join(OPTIMIZER_CHECKPOINT);
+        pretrainer.optimizer = pretrainer
+            .optimizer
+            .load(&optimizer_path)
+            .with_context(|| format!("{}: cannot load the optimizer state", optimizer_path.display()))?;
+        let counts_path = checkpoint.join(CODE_COUNTS_CHECKPOINT);
+        let text = std::fs::read_to_string(&counts_path)
+            .with_context(|| format!("{}: cannot read", counts_path.display()))?;
+        code_counts =
+            serde_json::from_str(&text).ok().filter(|c: &Vec<u64>| c.len() == vq.model.codes).with_context(
+                || format!("{}: expected a list of {} code counts", counts_path.display(), vq.model.codes),
+            )?;
+        start = state.step;
+    }
+    let mut metrics = run.metrics(resume_from.as_ref().map(|_| start))?;
+
+    let bar = step_bar(start, end);
+    bar.set_prefix("vqvae");
+    let mut order = (u64::MAX, Vec::new());
+    let mut window = Window::default();
+    let mut train_seconds = 0.0;
+    let mut last_validation: Option<(u64, Evaluation)> = None;
+    for step in start..end {
+        let (epoch, in_epoch) = (step / steps_per_epoch, step % steps_per_epoch);
+        if order.0 != epoch {
+            order = (epoch, epoch_order(&train, config.seed, epoch));
+        }
+        window.begin();
+        let at = in_epoch as usize * vq.batch_size;
+        let batch = occupancy_batch(&dataset, &order.1[at..at + vq.batch_size], &device)?;
+        let started = Instant::now();
+        let mut out = pretrainer.gradients(batch.clone());
+        let grad_norm = clip_global_norm(&pretrainer.model, &mut out.grads, vq.optim.grad_clip);
+        let lr = schedule.lr(step);
+        pretrainer.apply(out.grads, lr);
+        code_counts.iter_mut().zip(&out.code_counts).for_each(|(total, k)| *total += k);
+        let done = step + 1;
+        if vq.reinit_dead_every > 0 && done % vq.reinit_dead_every == 0 {
+            let z = pretrainer.model.encode(batch);
+            let codebook =
+                pretrainer.model.quantizer.clone().reinit_dead(&code_counts, z, config.seed ^ done);
+            pretrainer.model.quantizer = codebook;
+            code_counts.fill(0);
+        }
+        train_seconds += started.elapsed().as_secs_f64();
+        window.add(&out.losses, grad_norm);
+        if !out.losses.loss.is_finite() {
+            bail!("step {done}: the loss is {} (lr {lr:e}); lower `vqvae.optim.lr`", out.losses.loss);
+        }
+
+        if done % vq.log_every == 0 || done == end {
+            let mean = window.mean();
+            let seconds = window.started.map_or(0.0, |t| t.elapsed().as_secs_f64());
+            let rate = (window.steps as usize * vq.batch_size) as f64 / seconds.max(1e-9);
+            let mut record = losses_json("", &mean);
+            record.insert("kind".into(), json!("train"));
+            record.insert("step".into(), json!(done));
+            record.insert("epoch".into(), json!(epoch));
+            record.insert("lr".into(), json!(lr));
+            record.insert("grad_norm".into(), json!(window.grad_norm / window.steps.max(1) as f64));
+            record.insert("samples_per_second".into(), json!(rate));
+            metrics.append(&record.into())?;
+            bar.set_message(format!(
+                "loss {:.4} (bce {:.4} lovasz {:.4} vq {:.4})  {rate:.1} samples/s",
+                mean.loss, mean.bce, mean.lovasz, mean.vq
+            ));
+            window = Window::default();
+        }
+        if in_epoch + 1 == steps_per_epoch {
+            let evaluation =
+                validate(&pretrainer.model.valid(), &pretrainer, &dataset, &val, vq.batch_size, &inference)?;
+            log_validation(&mut metrics, done, epoch, &evaluation)?;
+            bar.println(format!(
+                "epoch {epoch}: val IoU {:.4} continuous, {:.4} quantized",
+                evaluation.continuous.iou(),
+                evaluation.quantized.iou()
+            ));
+            last_validation = Some((done, evaluation));
+        }
+        let state = TrainState {
+            step: done,
+            epoch: done / steps_per_epoch,
+            batch_in_epoch: done % steps_per_epoch,
+            seed: config.seed,
+        };
+        if done % vq.checkpoint_every == 0 || done == end {
+            save_checkpoint(&run, vq.keep_checkpoints, &pretrainer, &state, &code_counts)?;
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let steps = end.max(start);
+    let evaluation = match last_validation {
+        Some((at, e)) if at == steps => e,
+        _ => {
+            let e =
+                validate(&pretrainer.model.valid(), &pretrainer, &dataset, &val, vq.batch_size, &inference)?;
+            log_validation(&mut metrics, steps, steps / steps_per_epoch, &e)?;
+            e
+        }
+    };
+    let weights = run.root().join(WEIGHTS_FILE);
+    pretrainer
+        .model
+        .valid()
+        .save_into(&mut SafetensorsStore::from_file(&weights).overwrite(true))
+        .with_context(|| format!("{}: cannot write", weights.display()))?;
+    let losses = evaluation.mean_losses();
+    let executed = (steps - start) as usize * vq.batch_size;
+    let report = VqVaeReport {
+        backend: args.backend,
+        steps,
+        total_steps,
+        epochs: steps as f64 / steps_per_epoch as f64,
+        train_samples: train.len(),
+        val_samples: val.len(),
+        train_seconds,
+        samples_per_second: if train_seconds > 0.0 { executed as f64 / train_seconds } else { 0.0 },
+        val_loss: losses.loss,
+        val_bce: losses.bce,
+        val_lovasz: losses.lovasz,
+        val_vq: losses.vq,
+        val_iou: evaluation.continuous.iou(),
+        val_iou_quantized: evaluation.quantized.iou(),
+        val_free_iou: evaluation.continuous.free_iou(),
+        val_free_iou_quantized: evaluation.quantized.free_iou(),
+        val_miou: (evaluation.continuous.iou() + evaluation.continuous.free_iou()) / 2.0,
+        val_miou_quantized: (evaluation.quantized.iou() + evaluation.quantized.free_iou()) / 2.0,
+        codebook_perplexity: evaluation.codebook_perplexity(),
+        codebook_usage: evaluation.codebook_usage(),
+    };
+    run.write_report(&report)?;
+    Ok(report)
+}
