@@ -1,0 +1,125 @@
+//! Small layers shared by the vision encoder and the text decoder, with HF parameter names
+//! (`weight`, `bias`) so checkpoints map by path.
+
+use burn::module::Param;
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+
+/// `weight · x / sqrt(mean(x²) + eps)` over the last dimension (transformers' `Qwen3VLTextRMSNorm`).
+#[derive(Module, Debug)]
+pub struct RmsNorm {
+    pub weight: Param<Tensor<1>>,
+    #[module(skip)]
+    pub eps: f64,
+}
+
+impl RmsNorm {
+    pub fn new(size: usize, eps: f64, device: &Device) -> Self {
+        Self { weight: Param::from_tensor(Tensor::ones([size], device)), eps }
+    }
+
+    pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        let variance = x.clone().square().mean_dim(D - 1);
+        x * variance.add_scalar(self.eps).sqrt().recip() * self.weight.val().unsqueeze::<D>()
+    }
+}
+
+/// `(x − mean) / sqrt(var + eps) · weight + bias` over the last dimension (`nn.LayerNorm`).
+#[derive(Module, Debug)]
+pub struct LayerNorm {
+    pub weight: Param<Tensor<1>>,
+    pub bias: Param<Tensor<1>>,
+    #[module(skip)]
+    pub eps: f64,
+}
+
+impl LayerNorm {
+    pub fn new(size: usize, eps: f64, device: &Device) -> Self {
+        Self {
+            weight: Param::from_tensor(Tensor::ones([size], device)),
+            bias: Param::from_tensor(Tensor::zeros([size], device)),
+            eps,
+        }
+    }
+
+    pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        let mean = x.clone().mean_dim(D - 1);
+        let centred = x - mean;
+        let variance = centred.clone().square().mean_dim(D - 1);
+        centred * variance.add_scalar(self.eps).sqrt().recip() * self.weight.val().unsqueeze::<D>()
+            + self.bias.val().unsqueeze::<D>()
+    }
+}
+
+/// A burn `Linear` (weight `[in, out]`; HF stores `[out, in]`, the loader transposes).
+pub fn linear(d_in: usize, d_out: usize, bias: bool, device: &Device) -> Linear {
+    LinearConfig::new(d_in, d_out).with_bias(bias).init(device)
+}
+
+/// `cat(−x[…, d/2:], x[…, :d/2])`.
+pub fn rotate_half<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    let d = x.dims()[D - 1];
+    let first = x.clone().narrow(D - 1, 0, d / 2);
+    let second = x.narrow(D - 1, d / 2, d - d / 2);
+    Tensor::cat(vec![second.neg(), first], D - 1)
+}
+
+/// `x · cos + rotate_half(x) · sin` (cos and sin broadcast to `x`).
+pub fn apply_rotary<const D: usize>(x: Tensor<D>, cos: Tensor<D>, sin: Tensor<D>) -> Tensor<D> {
+    x.clone() * cos + rotate_half(x) * sin
+}
+
+/// Softmax attention `softmax(q·kᵀ·scale + bias)·v` on `[B, H, S_q, d]` × `[B, H, S_k, d]`;
+/// `bias` is additive (`-inf` masks), broadcast to `[B, H, S_q, S_k]`.
+pub fn attention(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, bias: Option<Tensor<4>>, scale: f64) -> Tensor<4> {
+    let scores = q.matmul(k.swap_dims(2, 3)).mul_scalar(scale);
+    let scores = match bias {
+        Some(bias) => scores + bias,
+        None => scores,
+    };
+    burn::tensor::activation::softmax(scores, 3).matmul(v)
+}
+
+/// `[B, H_kv, S, d]` → `[B, H_kv · n, S, d]`, each kv head repeated for its `n` query heads.
+pub fn repeat_kv(x: Tensor<4>, n: usize) -> Tensor<4> {
+    if n == 1 {
+        return x;
+    }
+    let [b, h, s, d] = x.dims();
+    x.unsqueeze_dim::<5>(2).expand([b, h, n, s, d]).reshape([b, h * n, s, d])
+}
+
+/// Host `f32` values of a tensor (tests, inspection).
+pub fn to_host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().expect("converted to f32")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn norms_match_hand_computed_values() {
+        let device = Device::flex();
+        let x = Tensor::<2>::from_floats([[1.0, 2.0, 3.0, 4.0]], &device);
+        let rms = RmsNorm::new(4, 0.0, &device).forward(x.clone());
+        let r = (30.0f32 / 4.0).sqrt();
+        for (got, want) in to_host(rms).iter().zip([1.0 / r, 2.0 / r, 3.0 / r, 4.0 / r]) {
+            assert!((got - want).abs() < 1e-6);
+        }
+        let ln = LayerNorm::new(4, 0.0, &device).forward(x);
+        let s = 1.25f32.sqrt();
+        for (got, want) in to_host(ln).iter().zip([-1.5 / s, -0.5 / s, 0.5 / s, 1.5 / s]) {
+            assert!((got - want).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn rotate_half_and_repeat_kv() {
+        let device = Device::flex();
+        let x = Tensor::<1>::from_floats([1.0, 2.0, 3.0, 4.0], &device);
+        assert_eq!(to_host(rotate_half(x)), vec![-3.0, -4.0, 1.0, 2.0]);
+        let kv = Tensor::<4>::from_floats([[[[1.0]], [[2.0]]]], &device); // [1, 2, 1, 1]
+        assert_eq!(to_host(repeat_kv(kv, 2)), vec![1.0, 1.0, 2.0, 2.0]);
+    }
+}
