@@ -41,7 +41,7 @@ def lovasz_grad(gt_sorted):
 def lovasz_hinge_flat(logits, labels):
     if len(labels) == 0:
         return logits.sum() * 0.0
-    signs = 2.0 * labels.double() - 1.0
+    signs = 2.0 * labels.to(logits.dtype) - 1.0
     errors = 1.0 - logits * signs
     errors_sorted, perm = torch.sort(errors, dim=0, descending=True)
     gt_sorted = labels[perm]
