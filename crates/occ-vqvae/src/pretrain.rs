@@ -106,23 +106,9 @@ impl Pretrainer {
     /// Losses, gradients and code usage of occupancy `[B, Z, X, Y]` (0/1), model unchanged.
     pub fn gradients(&self, occupancy: Tensor<4>) -> StepGradients {
         let z = self.model.encode(occupancy.clone());
-        let q = self.model.quantize(z);
-        let code_counts = self.model.quantizer.usage(q.indices.clone());
-        let logits = self.model.decode(q.z_q);
-        let bce = bce_with_logits(logits.clone(), occupancy.clone());
-        let lovasz = lovasz_hinge(logits, occupancy, true);
-        let w = &self.weights;
-        let loss = bce.clone().mul_scalar(w.bce)
-            + lovasz.clone().mul_scalar(w.lovasz)
-            + q.loss.clone().mul_scalar(w.vq);
-        let losses = StepLosses {
-            loss: loss.clone().into_scalar::<f32>(),
-            bce: bce.into_scalar::<f32>(),
-            lovasz: lovasz.into_scalar::<f32>(),
-            vq: q.loss.into_scalar::<f32>(),
-        };
-        let grads = GradientsParams::from_grads(loss.backward(), &self.model);
-        StepGradients { losses, grads, code_counts }
+        let pass = quantized_pass(&self.model, &self.weights, z, occupancy);
+        let grads = GradientsParams::from_grads(pass.loss.backward(), &self.model);
+        StepGradients { losses: pass.losses, grads, code_counts: pass.code_counts }
     }
 
     /// One AdamW update with `grads` at learning rate `lr`.
@@ -136,6 +122,40 @@ impl Pretrainer {
         self.apply(grads, lr);
         losses
     }
+}
+
+/// The quantized path of a batch: `z` → codebook → decoder, and the weighted loss against
+/// `occupancy`.
+struct QuantizedPass {
+    /// `λ_c·BCE + λ_l·Lovász + λ_vq·L_vq`, `[1]`, differentiable.
+    loss: Tensor<1>,
+    losses: StepLosses,
+    /// Occupancy logits of the decoded quantized latent.
+    logits: Tensor<4>,
+    code_counts: Vec<u64>,
+}
+
+fn quantized_pass(
+    model: &OccVqVae,
+    weights: &LossWeights,
+    z: Tensor<4>,
+    occupancy: Tensor<4>,
+) -> QuantizedPass {
+    let q = model.quantize(z);
+    let code_counts = model.quantizer.usage(q.indices.clone());
+    let logits = model.decode(q.z_q);
+    let bce = bce_with_logits(logits.clone(), occupancy.clone());
+    let lovasz = lovasz_hinge(logits.clone(), occupancy, true);
+    let loss = bce.clone().mul_scalar(weights.bce)
+        + lovasz.clone().mul_scalar(weights.lovasz)
+        + q.loss.clone().mul_scalar(weights.vq);
+    let losses = StepLosses {
+        loss: loss.clone().into_scalar::<f32>(),
+        bce: bce.into_scalar::<f32>(),
+        lovasz: lovasz.into_scalar::<f32>(),
+        vq: q.loss.into_scalar::<f32>(),
+    };
+    QuantizedPass { loss, losses, logits, code_counts }
 }
 
 /// Validation over a split, accumulated batch by batch: IoU of the decoded continuous and
@@ -156,18 +176,14 @@ impl Evaluation {
         let batch = occupancy.dims()[0];
         let z = model.encode(occupancy.clone());
         self.continuous.add(model.decode(z.clone()), occupancy.clone());
-        let q = model.quantize(z);
-        let counts = model.quantizer.usage(q.indices);
+        let pass = quantized_pass(model, weights, z, occupancy.clone());
         if self.code_counts.is_empty() {
-            self.code_counts = counts;
+            self.code_counts = pass.code_counts;
         } else {
-            self.code_counts.iter_mut().zip(counts).for_each(|(total, k)| *total += k);
+            self.code_counts.iter_mut().zip(pass.code_counts).for_each(|(total, k)| *total += k);
         }
-        let logits = model.decode(q.z_q);
-        self.quantized.add(logits.clone(), occupancy.clone());
-        let bce = f64::from(bce_with_logits(logits.clone(), occupancy.clone()).into_scalar::<f32>());
-        let lovasz = f64::from(lovasz_hinge(logits, occupancy, true).into_scalar::<f32>());
-        let vq = f64::from(q.loss.into_scalar::<f32>());
+        self.quantized.add(pass.logits, occupancy);
+        let [bce, lovasz, vq] = [pass.losses.bce, pass.losses.lovasz, pass.losses.vq].map(f64::from);
         let loss = weights.bce * bce + weights.lovasz * lovasz + weights.vq * vq;
         for (sum, term) in self.loss_sums.iter_mut().zip([loss, bce, lovasz, vq]) {
             *sum += term * batch as f64;

@@ -91,9 +91,7 @@ impl Checkpoint {
             if !single.is_file() {
                 return Err(LoadError::config(dir, format!("expected {WEIGHTS_FILE} or {INDEX_FILE}")));
             }
-            let shard = open_shard(&single)?;
-            names = shard.tensors.keys().map(|n| (n.clone(), 0)).collect();
-            shards.push(shard);
+            return Ok(Self { dir: dir.to_owned(), ..Self::open_file(&single)? });
         }
         Ok(Self { dir: dir.to_owned(), shards, names })
     }

@@ -33,6 +33,14 @@ pub fn mrope_axis(i: usize, section: [usize; 3], interleaved: bool) -> usize {
     }
 }
 
+/// Appends `cos` and `sin` of `cat(angles, angles)`.
+fn push_doubled(angles: &[f32], cos: &mut Vec<f32>, sin: &mut Vec<f32>) {
+    for _ in 0..2 {
+        cos.extend(angles.iter().map(|a| a.cos()));
+        sin.extend(angles.iter().map(|a| a.sin()));
+    }
+}
+
 /// Text `(cos, sin)` `[B, 1, S, head_dim]` for positions `[3][B][S]`.
 pub fn text_cos_sin(
     positions: &[Vec<Vec<i64>>; 3],
@@ -50,10 +58,7 @@ pub fn text_cos_sin(
     for (row, column) in (0..b).flat_map(|row| (0..s).map(move |column| (row, column))) {
         let angles: Vec<f32> =
             inv.iter().zip(&axes).map(|(f, &axis)| positions[axis][row][column] as f32 * f).collect();
-        for _ in 0..2 {
-            cos.extend(angles.iter().map(|a| a.cos()));
-            sin.extend(angles.iter().map(|a| a.sin()));
-        }
+        push_doubled(&angles, &mut cos, &mut sin);
     }
     let shape = [b, 1, s, head_dim];
     (
@@ -75,10 +80,7 @@ pub fn vision_cos_sin(
     for &(row, col) in rows_cols {
         let angles: Vec<f32> =
             inv.iter().map(|f| row as f32 * f).chain(inv.iter().map(|f| col as f32 * f)).collect();
-        for _ in 0..2 {
-            cos.extend(angles.iter().map(|a| a.cos()));
-            sin.extend(angles.iter().map(|a| a.sin()));
-        }
+        push_doubled(&angles, &mut cos, &mut sin);
     }
     let shape = [rows_cols.len(), 1, head_dim];
     (

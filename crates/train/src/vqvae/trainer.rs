@@ -14,7 +14,7 @@ use data::config::load_toml;
 use data::dataset::Dataset;
 use model::backend::BackendKind;
 use occ_vqvae::model::OccVqVae;
-use occ_vqvae::pretrain::{Evaluation, Pretrainer, StepLosses};
+use occ_vqvae::pretrain::{Evaluation, LossWeights, Pretrainer, StepLosses};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
@@ -131,7 +131,7 @@ fn check_grid(config: &TrainConfig, config_path: &Path, dataset: &Dataset) -> Re
 /// Validation of `model` over `samples` in batches of `batch_size`.
 fn validate(
     model: &OccVqVae,
-    pretrainer: &Pretrainer,
+    weights: &LossWeights,
     dataset: &Dataset,
     samples: &[u64],
     batch_size: usize,
@@ -139,7 +139,7 @@ fn validate(
 ) -> Result<Evaluation> {
     let mut evaluation = Evaluation::default();
     for batch in samples.chunks(batch_size) {
-        evaluation.add(model, &pretrainer.weights, occupancy_batch(dataset, batch, device)?);
+        evaluation.add(model, weights, occupancy_batch(dataset, batch, device)?);
     }
     Ok(evaluation)
 }
@@ -200,21 +200,23 @@ impl Window {
     }
 }
 
-fn save_checkpoint(
-    run: &RunDir,
-    keep: usize,
-    pretrainer: &Pretrainer,
-    state: &TrainState,
-    code_counts: &[u64],
-) -> Result<()> {
-    let config_text = std::fs::read_to_string(run.config_path())
-        .with_context(|| format!("{}: cannot read", run.config_path().display()))?;
+/// A checkpoint of the run: weights, optimizer state, `state.json`, code counts, and the run's
+/// `config.toml` (`config_text`).
+struct CheckpointContents<'a> {
+    pretrainer: &'a Pretrainer,
+    state: &'a TrainState,
+    code_counts: &'a [u64],
+    config_text: &'a str,
+}
+
+fn save_checkpoint(run: &RunDir, keep: usize, contents: CheckpointContents) -> Result<()> {
+    let CheckpointContents { pretrainer, state, code_counts, config_text } = contents;
     run.checkpoints(keep).save(state.step, |dir| {
         pretrainer.model.clone().save_file(dir.join(MODEL_CHECKPOINT))?;
         pretrainer.optimizer.save(dir.join(OPTIMIZER_CHECKPOINT))?;
         state.save(dir)?;
         std::fs::write(dir.join(CODE_COUNTS_CHECKPOINT), serde_json::to_string(code_counts)?)?;
-        std::fs::write(dir.join(crate::run_dir::CONFIG_FILE), &config_text)?;
+        std::fs::write(dir.join(crate::run_dir::CONFIG_FILE), config_text)?;
         Ok(())
     })?;
     Ok(())
@@ -283,6 +285,8 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
         start = state.step;
     }
     let mut metrics = run.metrics(resume_from.as_ref().map(|_| start))?;
+    let config_text = std::fs::read_to_string(run.config_path())
+        .with_context(|| format!("{}: cannot read", run.config_path().display()))?;
 
     let bar = step_bar(start, end);
     bar.set_prefix("vqvae");
@@ -337,8 +341,14 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
             window = Window::default();
         }
         if in_epoch + 1 == steps_per_epoch {
-            let evaluation =
-                validate(&pretrainer.model.valid(), &pretrainer, &dataset, &val, vq.batch_size, &inference)?;
+            let evaluation = validate(
+                &pretrainer.model.valid(),
+                &pretrainer.weights,
+                &dataset,
+                &val,
+                vq.batch_size,
+                &inference,
+            )?;
             log_validation(&mut metrics, done, epoch, &evaluation)?;
             bar.println(format!(
                 "epoch {epoch}: val IoU {:.4} continuous, {:.4} quantized",
@@ -354,7 +364,13 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
             seed: config.seed,
         };
         if done % vq.checkpoint_every == 0 || done == end {
-            save_checkpoint(&run, vq.keep_checkpoints, &pretrainer, &state, &code_counts)?;
+            let contents = CheckpointContents {
+                pretrainer: &pretrainer,
+                state: &state,
+                code_counts: &code_counts,
+                config_text: &config_text,
+            };
+            save_checkpoint(&run, vq.keep_checkpoints, contents)?;
         }
         bar.inc(1);
     }
@@ -363,8 +379,14 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
     let evaluation = match last_validation {
         Some((at, e)) if at == steps => e,
         _ => {
-            let e =
-                validate(&pretrainer.model.valid(), &pretrainer, &dataset, &val, vq.batch_size, &inference)?;
+            let e = validate(
+                &pretrainer.model.valid(),
+                &pretrainer.weights,
+                &dataset,
+                &val,
+                vq.batch_size,
+                &inference,
+            )?;
             log_validation(&mut metrics, steps, steps / steps_per_epoch, &e)?;
             e
         }
