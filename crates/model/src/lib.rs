@@ -1,8 +1,9 @@
 //! span-nav's models on burn: the choice of backend every burn binary shares, and Qwen3-VL
-//! (`qwen3vl`), the vision-language model SPAN-Nav extends. The occupancy VQ-VAE lives in
+//! (`qwen3vl`), the vision-language model SPAN-Nav extends, and SPAN-Nav itself (`span_nav`). The occupancy VQ-VAE lives in
 //! `occ-vqvae` and is re-exported here.
 
 pub mod backend;
 pub mod qwen3vl;
+pub mod span_nav;
 
 pub use occ_vqvae;

@@ -1,0 +1,175 @@
+//! SPAN-Nav's own configuration (`[span_nav]` in a training config): the spatial token, the
+//! history compression, the projectors and the action head. The VLM (`Qwen3VlConfig`) and the
+//! occupancy VQ-VAE (`VqVaeConfig`) are configured on their own; `SpanNav::new` takes all three.
+
+use data::config::{Invalid, Validate, require_finite, require_positive};
+use serde::{Deserialize, Serialize};
+
+/// What the spatial token carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SpatialMode {
+    /// The VQ-VAE encoder's continuous latent (the paper's choice).
+    Continuous,
+    /// The latent quantized through the VQ codebook (the discrete-token ablation).
+    Discrete,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SpanNavConfig {
+    pub spatial: SpatialMode,
+    /// `false`: no spatial tokens at all (the "w/o occupancy" ablation).
+    pub occupancy: bool,
+    /// `false`: the spatial tokens are predicted but the action query cannot attend to them
+    /// (the "w/o CoT" ablation).
+    pub cot: bool,
+    /// `N`: spatial tokens per step (1 by default; 4, 16 and 150 in the paper's ablation).
+    pub spatial_tokens: usize,
+    /// `M`: waypoints `(x, y, θ)` the action head predicts.
+    pub waypoints: usize,
+    /// Cameras per step; each has a learned view embedding.
+    pub views: usize,
+    pub history: HistoryConfig,
+    pub projector: ProjectorConfig,
+    pub action_head: ActionHeadConfig,
+}
+
+/// History frames: how many are kept and how they are compressed (see `history`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HistoryConfig {
+    /// `K`: history frames kept per step (all of them while fewer exist).
+    pub frames: usize,
+    /// Average pooling window over the merged visual tokens of a history frame (`p × p`).
+    pub pool: usize,
+    /// Forgetting rate `k` of the sampling weight `ε + (1 − ε) · exp(−k · (age − 1) / T)`.
+    pub decay: f64,
+    /// `ε`: the weight's floor, so old frames stay possible.
+    pub floor: f64,
+    /// Ages (in steps) at or beyond this share the last time embedding.
+    pub max_age: usize,
+}
+
+/// The O2H / H2O projectors: attention between the latent map's cells and the spatial tokens.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ProjectorConfig {
+    /// Width of the projectors' attention.
+    pub width: usize,
+    pub heads: usize,
+}
+
+/// The action head: an MLP from the action query's hidden state to `M × 3`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActionHeadConfig {
+    pub hidden: usize,
+    /// Linear layers (≥ 1); GELU between them.
+    pub layers: usize,
+}
+
+impl Default for SpanNavConfig {
+    fn default() -> Self {
+        Self {
+            spatial: SpatialMode::Continuous,
+            occupancy: true,
+            cot: true,
+            spatial_tokens: 1,
+            waypoints: 8,
+            views: 1,
+            history: HistoryConfig::default(),
+            projector: ProjectorConfig::default(),
+            action_head: ActionHeadConfig::default(),
+        }
+    }
+}
+
+impl Default for HistoryConfig {
+    fn default() -> Self {
+        Self { frames: 8, pool: 2, decay: 3.0, floor: 0.1, max_age: 64 }
+    }
+}
+
+impl Default for ProjectorConfig {
+    fn default() -> Self {
+        Self { width: 256, heads: 4 }
+    }
+}
+
+impl Default for ActionHeadConfig {
+    fn default() -> Self {
+        Self { hidden: 256, layers: 3 }
+    }
+}
+
+fn require_count(key: &str, value: usize) -> Result<(), Invalid> {
+    if value == 0 { Err(Invalid::new(key, "expected an integer ≥ 1, got 0")) } else { Ok(()) }
+}
+
+impl Validate for SpanNavConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        for (key, value) in [
+            ("spatial_tokens", self.spatial_tokens),
+            ("waypoints", self.waypoints),
+            ("views", self.views),
+            ("history.pool", self.history.pool),
+            ("history.max_age", self.history.max_age),
+            ("projector.width", self.projector.width),
+            ("projector.heads", self.projector.heads),
+            ("action_head.hidden", self.action_head.hidden),
+            ("action_head.layers", self.action_head.layers),
+        ] {
+            require_count(key, value)?;
+        }
+        if !self.projector.width.is_multiple_of(self.projector.heads) {
+            return Err(Invalid::new(
+                "projector.heads",
+                format!(
+                    "must divide projector.width = {}, got {}",
+                    self.projector.width, self.projector.heads
+                ),
+            ));
+        }
+        require_finite("history.decay", self.history.decay)?;
+        if self.history.decay < 0.0 {
+            return Err(Invalid::new("history.decay", format!("expected ≥ 0, got {}", self.history.decay)));
+        }
+        require_positive("history.floor", self.history.floor)?;
+        if self.history.floor > 1.0 {
+            return Err(Invalid::new(
+                "history.floor",
+                format!("expected a value in (0, 1], got {}", self.history.floor),
+            ));
+        }
+        if !self.occupancy && self.spatial == SpatialMode::Discrete {
+            return Err(Invalid::new(
+                "spatial",
+                "\"discrete\" needs occupancy = true (there is no token to quantize)",
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_bad_values_name_their_key() {
+        SpanNavConfig::default().validate().unwrap();
+        let mut c = SpanNavConfig::default();
+        c.projector.heads = 3;
+        assert_eq!(c.validate().unwrap_err().key, "projector.heads");
+        let mut c = SpanNavConfig::default();
+        c.history.floor = 0.0;
+        assert_eq!(c.validate().unwrap_err().key, "history.floor");
+        let c = SpanNavConfig { spatial_tokens: 0, ..SpanNavConfig::default() };
+        assert_eq!(c.validate().unwrap_err().key, "spatial_tokens");
+        let parsed: Result<SpanNavConfig, _> = toml::from_str("spatial_token = 4");
+        assert!(parsed.unwrap_err().to_string().contains("spatial_token"));
+        let parsed: SpanNavConfig = toml::from_str("spatial = \"discrete\"\nspatial_tokens = 4").unwrap();
+        assert_eq!((parsed.spatial, parsed.spatial_tokens), (SpatialMode::Discrete, 4));
+    }
+}

@@ -1,0 +1,17 @@
+//! SPAN-Nav (paper §3): observation encoding with history compression, the cross-scene spatial
+//! token (Proj_O2H / Proj_H2O around the occupancy VQ-VAE), the spatial chain-of-thought and the
+//! action head, the QA path, and the planner session for inference. `model` documents the token
+//! order; `history` the sampling distribution.
+
+pub mod config;
+pub mod history;
+pub mod model;
+pub mod planner;
+pub mod projector;
+pub mod sequence;
+
+pub use config::{ActionHeadConfig, HistoryConfig, ProjectorConfig, SpanNavConfig, SpatialMode};
+pub use model::{
+    Forcing, FrameTokens, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, QaInput, QaOutput, SpanNav,
+};
+pub use planner::{Plan, PlannerSession};
