@@ -187,6 +187,7 @@ fn gradients_reach_every_trained_part_and_frozen_parts_get_none() {
             .qa_forward(&[QaInput {
                 question: vec![1, 2],
                 frames: model.encode_frames(&[&images(1, 5.0, &device)]).unwrap().remove(0),
+                suffix: vec![5],
                 answer: vec![3, 4],
             }])
             .unwrap();
@@ -255,7 +256,9 @@ fn qa_answers_see_the_image() {
     let model = build(&config(), &device);
     let qa = |seed: f64| {
         let frames = model.encode_frames(&[&images(1, seed, &device)]).unwrap().remove(0);
-        model.qa_forward(&[QaInput { question: vec![1, 2, 3], frames, answer: vec![4, 5] }]).unwrap()
+        model
+            .qa_forward(&[QaInput { question: vec![1, 2, 3], frames, suffix: vec![6], answer: vec![4, 5] }])
+            .unwrap()
     };
     let (a, b) = (qa(0.0), qa(1.0));
     assert_eq!(a.logits.dims(), [2, 64]);

@@ -4,7 +4,9 @@
 
 pub mod checkpoint;
 pub mod clip;
+pub mod config;
 pub mod optim;
 pub mod progress;
 pub mod run_dir;
+pub mod span;
 pub mod vqvae;

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use model::backend::BackendKind;
+use train::span::{self, StageArgs, StageKind};
 use train::vqvae::{self, VqVaeArgs};
 
 #[derive(Parser)]
@@ -38,6 +39,39 @@ enum Command {
         #[arg(long)]
         resume: bool,
     },
+    /// SPAN-Nav stage I: teacher forcing on ground-truth occupancy latents.
+    Stage1 {
+        #[command(flatten)]
+        run: StageCli,
+    },
+    /// SPAN-Nav stage II: student forcing on self-predicted latents, from a stage-1 run.
+    Stage2 {
+        #[command(flatten)]
+        run: StageCli,
+        /// The stage-1 run directory to start from.
+        #[arg(long)]
+        from: Option<PathBuf>,
+    },
+}
+
+#[derive(clap::Args)]
+struct StageCli {
+    /// Training config (TOML); required unless --resume.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Run directory: config.toml, metrics.jsonl, checkpoints/, report.json, model.bpk,
+    /// tokenizer.json, vlm.json.
+    #[arg(long)]
+    out: PathBuf,
+    /// flex | ndarray | wgpu (wgpu needs `--features wgpu`).
+    #[arg(long, default_value = "flex")]
+    backend: BackendKind,
+    /// Stop after this many optimizer steps in all (the schedule stays that of the full run).
+    #[arg(long)]
+    max_steps: Option<u64>,
+    /// Continue from the latest checkpoint in --out.
+    #[arg(long)]
+    resume: bool,
 }
 
 fn main() -> ExitCode {
@@ -65,7 +99,41 @@ fn run(cli: Cli) -> Result<()> {
                 100.0 * report.codebook_usage
             );
         }
+        Command::Stage1 { run } => stage(StageKind::One, run, None)?,
+        Command::Stage2 { run, from } => stage(StageKind::Two, run, from)?,
     }
+    Ok(())
+}
+
+fn stage(kind: StageKind, cli: StageCli, from: Option<PathBuf>) -> Result<()> {
+    pin_default_device(cli.backend);
+    let args = StageArgs {
+        stage: kind,
+        config: cli.config,
+        from,
+        out: cli.out.clone(),
+        backend: cli.backend,
+        max_steps: cli.max_steps,
+        resume: cli.resume,
+    };
+    let report = span::run(&args)?;
+    let terms: Vec<String> = report
+        .last_losses
+        .iter()
+        .map(|(k, v)| {
+            format!("{k} {:.4} (from {:.4})", v, report.first_losses.get(k).copied().unwrap_or(f64::NAN))
+        })
+        .collect();
+    println!(
+        "{}: stage {} {} steps; {}; val act {:.4}, occupancy IoU {:.4}; {:.1} samples/s",
+        cli.out.display(),
+        report.stage,
+        report.steps,
+        terms.join(", "),
+        report.val_act,
+        report.val_iou,
+        report.samples_per_second
+    );
     Ok(())
 }
 

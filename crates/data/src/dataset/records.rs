@@ -9,7 +9,7 @@ use crate::pose::Pose2;
 use crate::trajectory::Trajectory;
 
 /// The navigation task an episode belongs to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TaskKind {
     /// Reach a goal given as coordinates in the start frame.

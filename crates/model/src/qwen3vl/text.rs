@@ -3,7 +3,7 @@
 //! DeepStack additions at visual positions after the first layers, final norm. A KV cache makes
 //! incremental decoding a continuation of the same computation.
 
-use burn::nn::{Embedding, EmbeddingConfig, Linear};
+use burn::nn::{Embedding, EmbeddingConfig, Initializer, Linear};
 use burn::prelude::*;
 use burn::tensor::activation::silu;
 
@@ -123,7 +123,10 @@ impl TextModel {
             })
             .collect();
         Self {
-            embed_tokens: EmbeddingConfig::new(c.vocab_size, c.hidden_size).init(device),
+            // HF's `initializer_range` (0.02): burn's default N(0, 1) makes tied logits enormous.
+            embed_tokens: EmbeddingConfig::new(c.vocab_size, c.hidden_size)
+                .with_initializer(Initializer::Normal { mean: 0.0, std: 0.02 })
+                .init(device),
             layers,
             norm: RmsNorm::new(c.hidden_size, c.rms_norm_eps, device),
             config: config.clone(),

@@ -124,11 +124,13 @@ pub struct NavOutput {
     pub vq_loss: Option<Tensor<1>>,
 }
 
-/// One QA row: `[question][frames at full resolution][answer]`.
+/// One QA row: `[question][frames at full resolution][suffix][answer]`; the loss covers the
+/// answer only (`suffix` is the chat template's text before it).
 #[derive(Debug, Clone)]
 pub struct QaInput {
     pub question: Vec<u32>,
     pub frames: Vec<FrameTokens>,
+    pub suffix: Vec<u32>,
     pub answer: Vec<u32>,
 }
 
@@ -616,6 +618,7 @@ impl SpanNav {
                 row.push(Segment::Frame(frames.len()));
                 frames.push((f, None));
             }
+            row.push(Segment::Text(q.suffix.clone()));
             row.push(Segment::Text(q.answer.clone()));
             rows.push(row);
         }

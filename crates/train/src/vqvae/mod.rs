@@ -1,8 +1,7 @@
 //! `train vqvae`: pretraining of the occupancy VQ-VAE on a dataset's occupancy samples.
 
-pub mod config;
 pub mod samples;
 pub mod trainer;
 
-pub use config::{TrainConfig, VqVaeRun};
+pub use crate::config::{TrainConfig, VqVaeRun};
 pub use trainer::{VqVaeArgs, VqVaeReport, run};

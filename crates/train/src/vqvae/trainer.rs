@@ -18,10 +18,10 @@ use occ_vqvae::pretrain::{Evaluation, LossWeights, Pretrainer, StepLosses};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-use super::config::TrainConfig;
 use super::samples::{epoch_order, occupancy_batch, occupancy_by_split, split_samples};
 use crate::checkpoint::TrainState;
 use crate::clip::clip_global_norm;
+use crate::config::TrainConfig;
 use crate::progress::step_bar;
 use crate::run_dir::{MetricsLog, RunDir};
 

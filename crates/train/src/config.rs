@@ -1,0 +1,324 @@
+//! The training config file (`configs/tiny.toml`): the dataset, the seed, and one table per
+//! `train` subcommand. Every table has defaults; unknown keys are errors.
+
+use std::path::PathBuf;
+
+use data::config::{Invalid, Validate};
+use data::dataset::TaskKind;
+use model::span_nav::{Freeze, SpanNavConfig};
+use occ_vqvae::model::VqVaeConfig;
+use occ_vqvae::pretrain::LossWeights;
+use serde::{Deserialize, Serialize};
+
+use crate::optim::OptimConfig;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Dataset directory (format v1), relative to the working directory.
+    pub dataset: PathBuf,
+    /// Fixes model initialisation, data order and every random choice of a run.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    #[serde(default)]
+    pub vqvae: VqVaeRun,
+    /// SPAN-Nav's own architecture (shared by both stages).
+    #[serde(default)]
+    pub span_nav: SpanNavConfig,
+    #[serde(default)]
+    pub vlm: VlmSource,
+    #[serde(default)]
+    pub tokenizer: TokenizerConfig,
+    #[serde(default = "StageRun::stage1")]
+    pub stage1: StageRun,
+    #[serde(default = "StageRun::stage2")]
+    pub stage2: StageRun,
+}
+
+/// `[vlm]`: where the vision-language model comes from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VlmSource {
+    /// The architecture as an HF `config.json` (relative to the working directory); its
+    /// vocabulary size and special-token ids are replaced by the tokenizer's for a random
+    /// initialisation.
+    pub config: PathBuf,
+    /// An HF Qwen3-VL directory (`config.json`, safetensors, `tokenizer.json`) to start from
+    /// instead of random weights; `config` and `[tokenizer]` are then unused.
+    pub weights: Option<PathBuf>,
+}
+
+impl Default for VlmSource {
+    fn default() -> Self {
+        Self { config: PathBuf::from("configs/vlm/tiny.json"), weights: None }
+    }
+}
+
+/// `[tokenizer]`: the byte-level BPE trained on the dataset's text for a random VLM.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TokenizerConfig {
+    /// Vocabulary size including the special tokens.
+    pub vocab_size: usize,
+    /// Merges need at least this many occurrences.
+    pub min_frequency: u64,
+}
+
+impl Default for TokenizerConfig {
+    fn default() -> Self {
+        Self { vocab_size: 1024, min_frequency: 2 }
+    }
+}
+
+/// Relative weights of the navigation tasks in a batch (0 leaves a task out).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TaskMix {
+    pub pointgoal: f64,
+    pub vln: f64,
+    pub urban: f64,
+}
+
+impl Default for TaskMix {
+    fn default() -> Self {
+        Self { pointgoal: 1.0, vln: 1.0, urban: 1.0 }
+    }
+}
+
+/// Weights of the loss terms. `L_occ` is BCE + Lovász hinge on the decoded occupancy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StageLossWeights {
+    pub occ: f64,
+    pub latent: f64,
+    pub act: f64,
+    pub qa: f64,
+    /// The VQ loss of the discrete variant.
+    pub vq: f64,
+}
+
+impl Default for StageLossWeights {
+    fn default() -> Self {
+        Self { occ: 1.0, latent: 1.0, act: 1.0, qa: 1.0, vq: 1.0 }
+    }
+}
+
+/// `[stage1]` / `[stage2]`: one training stage of SPAN-Nav.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StageRun {
+    /// Optimizer steps (each over `grad_accum` micro-batches).
+    pub steps: u64,
+    /// Navigation rows per micro-batch.
+    pub batch_size: usize,
+    /// QA rows per micro-batch (0: no QA co-training).
+    pub qa_batch_size: usize,
+    pub grad_accum: usize,
+    pub log_every: u64,
+    pub checkpoint_every: u64,
+    pub keep_checkpoints: usize,
+    /// Validation rows (navigation and QA each) evaluated at the end.
+    pub val_rows: usize,
+    pub mix: TaskMix,
+    pub loss: StageLossWeights,
+    /// The backbone's optimisation (vision encoder, LLM, VQ-VAE).
+    pub optim: OptimConfig,
+    /// Learning rate of the projectors, learned tokens, embeddings and the action head.
+    pub head_lr: f64,
+    pub freeze: Freeze,
+    /// Tasks whose occupancy labels are never used (SPAN-Nav Generalize: `["vln"]`).
+    pub no_occupancy_tasks: Vec<TaskKind>,
+    /// Stage 1 only: initialise the occupancy encoder and decoder from `vqvae_from` (ED
+    /// initialisation); `false` starts them random (the ablation).
+    pub ed_init: bool,
+    /// A `train vqvae` run directory (its `model.safetensors`).
+    pub vqvae_from: PathBuf,
+}
+
+impl StageRun {
+    pub fn stage1() -> Self {
+        Self {
+            steps: 300,
+            batch_size: 4,
+            qa_batch_size: 2,
+            grad_accum: 1,
+            log_every: 10,
+            checkpoint_every: 100,
+            keep_checkpoints: 2,
+            val_rows: 32,
+            mix: TaskMix::default(),
+            loss: StageLossWeights::default(),
+            optim: OptimConfig::default(),
+            head_lr: 1e-3,
+            freeze: Freeze::default(),
+            no_occupancy_tasks: Vec::new(),
+            ed_init: true,
+            vqvae_from: PathBuf::from("runs/vqvae"),
+        }
+    }
+
+    pub fn stage2() -> Self {
+        Self { ed_init: false, ..Self::stage1() }
+    }
+}
+
+impl Default for StageRun {
+    fn default() -> Self {
+        Self::stage1()
+    }
+}
+
+fn default_seed() -> u64 {
+    42
+}
+
+/// `[vqvae]`: the VQ-VAE pretraining run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VqVaeRun {
+    pub batch_size: usize,
+    /// Passes over the training split; the schedule spans them all.
+    pub epochs: u64,
+    /// Steps between `metrics.jsonl` records (each the mean over its window).
+    pub log_every: u64,
+    pub checkpoint_every: u64,
+    pub keep_checkpoints: usize,
+    /// Steps between re-initialisations of codes no training latent chose since the last one;
+    /// 0 never re-initialises.
+    pub reinit_dead_every: u64,
+    pub model: VqVaeConfig,
+    pub loss: LossWeights,
+    pub optim: OptimConfig,
+}
+
+impl Default for VqVaeRun {
+    fn default() -> Self {
+        Self {
+            batch_size: 8,
+            epochs: 20,
+            log_every: 10,
+            checkpoint_every: 500,
+            keep_checkpoints: 3,
+            reinit_dead_every: 200,
+            model: VqVaeConfig::default(),
+            loss: LossWeights::default(),
+            optim: OptimConfig::default(),
+        }
+    }
+}
+
+impl Validate for VqVaeRun {
+    fn validate(&self) -> Result<(), Invalid> {
+        let counts = [
+            ("batch_size", self.batch_size as u64),
+            ("epochs", self.epochs),
+            ("log_every", self.log_every),
+            ("checkpoint_every", self.checkpoint_every),
+            ("keep_checkpoints", self.keep_checkpoints as u64),
+        ];
+        for (key, n) in counts {
+            if n == 0 {
+                return Err(Invalid::new(key, "expected at least 1"));
+            }
+        }
+        self.model.validate().map_err(|e| e.within("model"))?;
+        self.loss.validate().map_err(|e| e.within("loss"))?;
+        self.optim.validate().map_err(|e| e.within("optim"))
+    }
+}
+
+impl Validate for StageRun {
+    fn validate(&self) -> Result<(), Invalid> {
+        let counts = [
+            ("steps", self.steps),
+            ("batch_size", self.batch_size as u64),
+            ("grad_accum", self.grad_accum as u64),
+            ("log_every", self.log_every),
+            ("checkpoint_every", self.checkpoint_every),
+            ("keep_checkpoints", self.keep_checkpoints as u64),
+        ];
+        for (key, n) in counts {
+            if n == 0 {
+                return Err(Invalid::new(key, "expected at least 1"));
+            }
+        }
+        let mix =
+            [("mix.pointgoal", self.mix.pointgoal), ("mix.vln", self.mix.vln), ("mix.urban", self.mix.urban)];
+        for (key, w) in mix {
+            if !(w.is_finite() && w >= 0.0) {
+                return Err(Invalid::new(key, format!("expected a weight ≥ 0, got {w}")));
+            }
+        }
+        if mix.iter().all(|&(_, w)| w == 0.0) {
+            return Err(Invalid::new("mix", "at least one task needs a weight > 0"));
+        }
+        let l = &self.loss;
+        for (key, w) in [
+            ("loss.occ", l.occ),
+            ("loss.latent", l.latent),
+            ("loss.act", l.act),
+            ("loss.qa", l.qa),
+            ("loss.vq", l.vq),
+        ] {
+            if !(w.is_finite() && w >= 0.0) {
+                return Err(Invalid::new(key, format!("expected a weight ≥ 0, got {w}")));
+            }
+        }
+        data::config::require_positive("head_lr", self.head_lr)?;
+        self.optim.validate().map_err(|e| e.within("optim"))
+    }
+}
+
+impl Validate for TrainConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        if self.dataset.as_os_str().is_empty() {
+            return Err(Invalid::new("dataset", "expected a dataset directory"));
+        }
+        self.vqvae.validate().map_err(|e| e.within("vqvae"))?;
+        self.span_nav.validate().map_err(|e| e.within("span_nav"))?;
+        if self.tokenizer.vocab_size < 64 {
+            return Err(Invalid::new(
+                "tokenizer.vocab_size",
+                format!("expected at least 64, got {}", self.tokenizer.vocab_size),
+            ));
+        }
+        self.stage1.validate().map_err(|e| e.within("stage1"))?;
+        self.stage2.validate().map_err(|e| e.within("stage2"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use data::config::parse_toml;
+
+    use super::*;
+
+    fn parse(text: &str) -> Result<TrainConfig, String> {
+        parse_toml::<TrainConfig>(text, Path::new("t.toml")).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn defaults_fill_what_is_left_out() {
+        let config = parse("dataset = \"data/tiny\"\n[vqvae]\nepochs = 2\n").unwrap();
+        assert_eq!(config.seed, 42);
+        assert_eq!(config.vqvae.epochs, 2);
+        assert_eq!(config.vqvae.model, VqVaeConfig::default());
+        // What the run writes as `config.toml` reads back the same.
+        assert_eq!(parse(&toml::to_string(&config).unwrap()).unwrap(), config);
+    }
+
+    #[test]
+    fn errors_name_the_file_and_the_key() {
+        let err = parse("dataset = \"d\"\n[vqvae.model]\nchanels = 8\n").unwrap_err();
+        assert!(err.contains("t.toml") && err.contains("chanels"), "{err}");
+        let err = parse("dataset = \"d\"\n[vqvae.optim]\nlr = -1.0\n").unwrap_err();
+        assert!(err.contains("vqvae.optim.lr"), "{err}");
+        let err =
+            parse("dataset = \"d\"\n[vqvae.model]\nchannels = 12\nchannel_mult = [1, 3]\n").unwrap_err();
+        assert!(err.contains("vqvae.model.channels") && err.contains("36 channels"), "{err}");
+        let err = parse("dataset = \"d\"\n[vqvae]\nbatch_size = 0\n").unwrap_err();
+        assert!(err.contains("vqvae.batch_size"), "{err}");
+    }
+}

@@ -1,0 +1,137 @@
+//! Drawn rows → model inputs: prompts through the tokenizer, frames through Qwen3-VL's image
+//! processor and the vision encoder (one pass per micro-batch), history frames pooled,
+//! ground-truth occupancy and trajectories as tensors.
+
+use anyhow::{Context, Result, bail};
+use burn::prelude::*;
+use data::dataset::{Dataset, TaskKind};
+use image::RgbImage;
+use model::qwen3vl::Visual;
+use model::qwen3vl::preprocess::ImageProcessor;
+use model::qwen3vl::tokenizer::Tokenizer;
+use model::span_nav::{MarkedFrame, NavInput, Occupancy, QaInput, SpanNav};
+
+use super::samples::{Corpus, DrawnNav, nav_prompt, qa_prompt};
+
+/// What turns rows into inputs.
+pub struct Inputs<'a> {
+    pub dataset: &'a Dataset,
+    pub corpus: &'a Corpus,
+    pub tokenizer: &'a Tokenizer,
+    pub processor: &'a ImageProcessor,
+    pub no_occupancy: &'a [TaskKind],
+}
+
+/// A navigation micro-batch.
+pub struct NavBatch {
+    pub inputs: Vec<NavInput>,
+    pub occupancy: Option<Occupancy>,
+    /// `[B, M, 3]` ground-truth trajectories.
+    pub trajectories: Tensor<3>,
+}
+
+fn encode(tokenizer: &Tokenizer, text: &str) -> Result<Vec<u32>> {
+    Ok(tokenizer.encode(text)?)
+}
+
+impl Inputs<'_> {
+    fn preprocess(&self, images: &[RgbImage], device: &Device) -> Result<Visual> {
+        Ok(self.processor.preprocess(images)?.to_visual(device))
+    }
+
+    /// The navigation micro-batch of `drawn` rows.
+    pub fn nav(&self, model: &SpanNav, drawn: &[DrawnNav], device: &Device) -> Result<NavBatch> {
+        let cameras = self.dataset.manifest().cameras.len();
+        if cameras != model.config.views {
+            bail!(
+                "dataset {} has {cameras} cameras, but `span_nav.views` = {}",
+                self.dataset.root().display(),
+                model.config.views
+            );
+        }
+        let mut visuals = Vec::with_capacity(drawn.len());
+        for d in drawn {
+            let episode = &self.corpus.episodes[d.row.episode];
+            let mut images = Vec::new();
+            for &s in d.history.iter().chain([&d.row.step]) {
+                for (camera, frame) in episode.steps[s].frames.iter().enumerate() {
+                    images.push(self.dataset.load_frame(frame, camera)?);
+                }
+            }
+            visuals.push(self.preprocess(&images, device)?);
+        }
+        let encoded = model.encode_frames(&visuals.iter().collect::<Vec<_>>())?;
+        let mut inputs = Vec::with_capacity(drawn.len());
+        let mut trajectory_values = Vec::new();
+        let (mut rows, mut samples) = (Vec::new(), Vec::new());
+        for (r, (d, tokens)) in drawn.iter().zip(encoded).enumerate() {
+            let episode = &self.corpus.episodes[d.row.episode];
+            let steps: Vec<usize> = d.history.iter().copied().chain([d.row.step]).collect();
+            let frames = tokens
+                .iter()
+                .enumerate()
+                .map(|(k, t)| {
+                    let age = d.row.step - steps[k / cameras];
+                    let tokens = if age > 0 { model.pool(t) } else { t.clone() };
+                    MarkedFrame { tokens, view: k % cameras, age }
+                })
+                .collect();
+            let (prefix, suffix) = nav_prompt(&episode.instruction);
+            inputs.push(NavInput {
+                prefix: encode(self.tokenizer, &prefix)?,
+                frames,
+                suffix: encode(self.tokenizer, &suffix)?,
+            });
+            let step = &episode.steps[d.row.step];
+            trajectory_values.extend(
+                step.trajectory.waypoints.iter().flat_map(|w| [w.x as f32, w.y as f32, w.theta as f32]),
+            );
+            if let Some(sample) = self.corpus.occupancy(d.row, self.no_occupancy) {
+                rows.push(r);
+                samples.push(sample);
+            }
+        }
+        let m = model.config.waypoints;
+        let trajectories = Tensor::from_data(TensorData::new(trajectory_values, [drawn.len(), m, 3]), device);
+        let occupancy = if samples.is_empty() {
+            None
+        } else {
+            let [z, x, y] = self.dataset.manifest().grid.shape_zxy();
+            let mut dense = vec![0.0f32; samples.len() * z * x * y];
+            self.dataset.occupancy_dense_batch(&samples, &mut dense)?;
+            let grids = Tensor::from_data(TensorData::new(dense, [samples.len(), z, x, y]), device);
+            Some(Occupancy { grids, rows })
+        };
+        Ok(NavBatch { inputs, occupancy, trajectories })
+    }
+
+    /// The QA micro-batch of records `indices`.
+    pub fn qa(&self, model: &SpanNav, indices: &[usize], device: &Device) -> Result<Vec<QaInput>> {
+        let mut visuals = Vec::with_capacity(indices.len());
+        for &i in indices {
+            let record = &self.corpus.qa[i];
+            let images = record
+                .frames
+                .iter()
+                .map(|f| self.dataset.load_frame(f, 0))
+                .collect::<Result<Vec<_>, _>>()
+                .with_context(|| format!("qa record {}", record.qa_id))?;
+            visuals.push(self.preprocess(&images, device)?);
+        }
+        let encoded = model.encode_frames(&visuals.iter().collect::<Vec<_>>())?;
+        indices
+            .iter()
+            .zip(encoded)
+            .map(|(&i, frames)| {
+                let record = &self.corpus.qa[i];
+                let (question, suffix, answer) = qa_prompt(&record.question, &record.answer);
+                Ok(QaInput {
+                    question: encode(self.tokenizer, &question)?,
+                    frames,
+                    suffix: encode(self.tokenizer, &suffix)?,
+                    answer: encode(self.tokenizer, &answer)?,
+                })
+            })
+            .collect()
+    }
+}

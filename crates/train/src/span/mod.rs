@@ -1,0 +1,11 @@
+//! `train stage1 | stage2`: SPAN-Nav's two-stage training (paper §3.4) on a dataset's
+//! navigation and QA records.
+
+pub mod batch;
+pub mod losses;
+pub mod samples;
+pub mod tokenizer;
+pub mod trainer;
+
+pub use losses::StageKind;
+pub use trainer::{StageArgs, StageReport, run};

@@ -1,0 +1,209 @@
+//! What a stage trains on: navigation rows (one episode step each) and QA rows from a dataset
+//! split, the co-training mixer that draws them, and the prompt texts.
+//!
+//! **The mixer.** Batch `k` of micro-batch `j` at optimizer step `s` is a pure function of
+//! `(seed, s, j)`: each navigation row picks a task with probability proportional to its
+//! `mix` weight (among the tasks that have rows) and then a row of that task uniformly; each QA
+//! row picks a QA record uniformly; each navigation row's history frames are drawn by
+//! `span_nav::history::sample_history`. Drawing with replacement from a generator keyed by the
+//! step makes `--resume` reproduce the uninterrupted run without storing a data cursor.
+
+use std::collections::BTreeMap;
+
+use anyhow::{Context, Result, bail};
+use data::dataset::{Dataset, EpisodeRecord, QaRecord, TaskKind};
+use data::rng::Rng;
+use model::span_nav::HistoryConfig;
+use model::span_nav::history::sample_history;
+
+use crate::config::TaskMix;
+
+/// One episode step as a training row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NavRow {
+    pub episode: usize,
+    pub step: usize,
+}
+
+/// A navigation row drawn for a batch, with the history steps it sees (oldest first).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DrawnNav {
+    pub row: NavRow,
+    pub history: Vec<usize>,
+}
+
+/// The rows of one split.
+pub struct Corpus {
+    pub episodes: Vec<EpisodeRecord>,
+    pub qa: Vec<QaRecord>,
+    /// Navigation rows per task.
+    pub by_task: BTreeMap<TaskKind, Vec<NavRow>>,
+}
+
+impl Corpus {
+    /// The rows of `split`; with `annotated_only`, only steps with an occupancy label whose task
+    /// may use it.
+    pub fn load(
+        dataset: &Dataset,
+        split: &str,
+        annotated_only: bool,
+        no_occupancy: &[TaskKind],
+    ) -> Result<Self> {
+        let mut episodes = Vec::new();
+        for record in dataset.episodes()? {
+            let record = record?;
+            if record.split == split {
+                episodes.push(record);
+            }
+        }
+        let mut qa = Vec::new();
+        for record in dataset.qa()? {
+            let record = record?;
+            if record.split == split {
+                qa.push(record);
+            }
+        }
+        let mut by_task: BTreeMap<TaskKind, Vec<NavRow>> = BTreeMap::new();
+        for (e, episode) in episodes.iter().enumerate() {
+            let labelled = !no_occupancy.contains(&episode.task);
+            for (s, step) in episode.steps.iter().enumerate() {
+                if !annotated_only || (labelled && step.occupancy.is_some()) {
+                    by_task.entry(episode.task).or_default().push(NavRow { episode: e, step: s });
+                }
+            }
+        }
+        if by_task.is_empty() {
+            bail!(
+                "{}: split `{split}` has no {}navigation steps",
+                dataset.root().display(),
+                if annotated_only { "occupancy-annotated " } else { "" }
+            );
+        }
+        Ok(Self { episodes, qa, by_task })
+    }
+
+    /// The occupancy sample of a row, unless absent or its task's labels are unused.
+    pub fn occupancy(&self, row: NavRow, no_occupancy: &[TaskKind]) -> Option<u64> {
+        let episode = &self.episodes[row.episode];
+        if no_occupancy.contains(&episode.task) { None } else { episode.steps[row.step].occupancy }
+    }
+
+    /// All text a tokenizer should know: instructions, questions and answers.
+    pub fn texts(&self) -> Vec<String> {
+        let mut texts: Vec<String> = self.episodes.iter().map(|e| e.instruction.clone()).collect();
+        for q in &self.qa {
+            texts.push(q.question.clone());
+            texts.push(q.answer.clone());
+        }
+        texts
+    }
+
+    fn task_weight(mix: &TaskMix, task: TaskKind) -> f64 {
+        match task {
+            TaskKind::PointGoal => mix.pointgoal,
+            TaskKind::Vln => mix.vln,
+            TaskKind::Urban => mix.urban,
+        }
+    }
+
+    /// The tasks that can be drawn and their weights.
+    pub fn weighted_tasks(&self, mix: &TaskMix) -> Result<Vec<(TaskKind, f64)>> {
+        let tasks: Vec<(TaskKind, f64)> =
+            self.by_task.keys().map(|&t| (t, Self::task_weight(mix, t))).filter(|&(_, w)| w > 0.0).collect();
+        if tasks.is_empty() {
+            bail!(
+                "key `mix`: every task with rows ({:?}) has weight 0",
+                self.by_task.keys().collect::<Vec<_>>()
+            );
+        }
+        Ok(tasks)
+    }
+
+    /// `count` navigation rows for micro-batch `(step, micro)`.
+    pub fn draw_nav(
+        &self,
+        tasks: &[(TaskKind, f64)],
+        history: &HistoryConfig,
+        count: usize,
+        rng: &mut Rng,
+    ) -> Vec<DrawnNav> {
+        let total: f64 = tasks.iter().map(|t| t.1).sum();
+        (0..count)
+            .map(|_| {
+                let mut pick = rng.unit() * total;
+                let task = tasks.iter().find(|t| {
+                    pick -= t.1;
+                    pick < 0.0
+                });
+                let rows = &self.by_task[&task.unwrap_or(&tasks[tasks.len() - 1]).0];
+                let row = rows[rng.below(rows.len() as u64) as usize];
+                let seed = rng.next_u64();
+                DrawnNav {
+                    row,
+                    history: sample_history(row.step, history.frames, history.decay, history.floor, seed),
+                }
+            })
+            .collect()
+    }
+
+    /// `count` QA records (indices) for a micro-batch; none when the split has no QA.
+    pub fn draw_qa(&self, count: usize, rng: &mut Rng) -> Vec<usize> {
+        if self.qa.is_empty() {
+            return Vec::new();
+        }
+        (0..count).map(|_| rng.below(self.qa.len() as u64) as usize).collect()
+    }
+}
+
+/// The generator of micro-batch `micro` of optimizer step `step`.
+pub fn batch_rng(seed: u64, step: u64, micro: usize) -> Rng {
+    Rng::new(seed).fork(step).fork(micro as u64)
+}
+
+/// The navigation prompt around the frames: `(prefix, suffix)`.
+pub fn nav_prompt(instruction: &str) -> (String, String) {
+    (
+        format!("<|im_start|>user\nYou are a robot. Task: {instruction}\nObservations:"),
+        "<|im_end|>\n<|im_start|>assistant\n".to_owned(),
+    )
+}
+
+/// The QA prompt: `(question before the frames, text after them, answer)`.
+pub fn qa_prompt(question: &str, answer: &str) -> (String, String, String) {
+    (
+        format!("<|im_start|>user\n{question}\n"),
+        "<|im_end|>\n<|im_start|>assistant\n".to_owned(),
+        format!("{answer}<|im_end|>"),
+    )
+}
+
+/// Checks that the dataset's grid and trajectory length fit the model.
+pub fn check_dataset(
+    dataset: &Dataset,
+    height_slices: usize,
+    grid: [usize; 2],
+    waypoints: usize,
+) -> Result<()> {
+    let [z, x, y] = dataset.manifest().grid.shape_zxy();
+    if (z, [x, y]) != (height_slices, grid) {
+        bail!(
+            "dataset {} has a {z} × {x} × {y} grid, but the VQ-VAE (`vqvae.model`) is built for {height_slices} × {} × {}",
+            dataset.root().display(),
+            grid[0],
+            grid[1]
+        );
+    }
+    let m = dataset.manifest().trajectory_waypoints;
+    if m != waypoints {
+        bail!(
+            "dataset {} has {m} waypoints per trajectory, but `span_nav.waypoints` = {waypoints}",
+            dataset.root().display()
+        );
+    }
+    Ok(())
+}
+
+/// The dataset, opened with the config's path in the error.
+pub fn open_dataset(path: &std::path::Path, config_path: &std::path::Path) -> Result<Dataset> {
+    Dataset::open(path).with_context(|| format!("{}: key `dataset`", config_path.display()))
+}

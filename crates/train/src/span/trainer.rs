@@ -1,0 +1,579 @@
+//! `train stage1` (teacher forcing) and `train stage2` (student forcing): the co-training loop
+//! over navigation and QA micro-batches, gradient accumulation, global-norm clipping, AdamW with
+//! two learning rates (backbone; projectors, learned tokens and heads), warmup + cosine,
+//! checkpoints with an exact `--resume`, a stop on a non-finite loss before anything is written.
+//!
+//! A stage's run directory holds, besides the contract (`config.toml`, `metrics.jsonl`,
+//! `checkpoints/`, `report.json`): `tokenizer.json`, `vlm.json` (the VLM's HF `config.json` as
+//! used) and `model.bpk`, the final weights the next stage or `train export` starts from.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::{AdamWConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use data::config::load_toml;
+use data::dataset::Dataset;
+use model::backend::BackendKind;
+use model::qwen3vl::Qwen3VlConfig;
+use model::qwen3vl::load::{Checkpoint, load_weights};
+use model::qwen3vl::preprocess::{ImageProcessor, VisionPreprocess};
+use model::qwen3vl::tokenizer::Tokenizer;
+use model::span_nav::{Forcing, SpanNav};
+use occ_vqvae::pretrain::IouCounts;
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+use super::batch::Inputs;
+use super::losses::{StageKind, occupancy_loss, qa_loss, stage_loss};
+use super::samples::{Corpus, batch_rng, check_dataset, open_dataset};
+use super::tokenizer::train_tokenizer;
+use crate::checkpoint::TrainState;
+use crate::clip::clip_global_norm;
+use crate::config::{StageRun, TrainConfig};
+use crate::progress::step_bar;
+use crate::run_dir::{CONFIG_FILE, RunDir, write_atomic};
+
+/// The final weights of a stage, in its run directory.
+pub const MODEL_FILE: &str = "model.bpk";
+pub const TOKENIZER_FILE: &str = "tokenizer.json";
+pub const VLM_CONFIG_FILE: &str = "vlm.json";
+const OPTIMIZER_FILE: &str = "optimizer.bpk";
+
+/// What `train stage1` / `train stage2` was asked to do.
+#[derive(Debug, Clone)]
+pub struct StageArgs {
+    pub stage: StageKind,
+    /// Required for a new run; with `resume` it must equal the run's `config.toml` if given.
+    pub config: Option<PathBuf>,
+    /// Stage 2: the stage-1 run directory to start from.
+    pub from: Option<PathBuf>,
+    pub out: PathBuf,
+    pub backend: BackendKind,
+    pub max_steps: Option<u64>,
+    pub resume: bool,
+}
+
+/// `report.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageReport {
+    pub stage: u8,
+    pub backend: BackendKind,
+    pub steps: u64,
+    pub total_steps: u64,
+    pub train_seconds: f64,
+    /// Navigation plus QA rows per second of training.
+    pub samples_per_second: f64,
+    /// Each loss term's mean over the first and the last logging window of this invocation.
+    pub first_losses: BTreeMap<String, f64>,
+    pub last_losses: BTreeMap<String, f64>,
+    /// On validation rows, planning as at inference (student forcing): `L_act`, occupancy
+    /// `L_occ` and IoU of the annotated rows, `L_qa`.
+    pub val_act: f64,
+    pub val_occ: f64,
+    pub val_iou: f64,
+    pub val_qa: Option<f64>,
+}
+
+impl StageKind {
+    fn number(self) -> u8 {
+        match self {
+            StageKind::One => 1,
+            StageKind::Two => 2,
+        }
+    }
+
+    fn run_config(self, config: &TrainConfig) -> &StageRun {
+        match self {
+            StageKind::One => &config.stage1,
+            StageKind::Two => &config.stage2,
+        }
+    }
+
+    fn forcing(self) -> Forcing {
+        match self {
+            StageKind::One => Forcing::Teacher,
+            StageKind::Two => Forcing::Student,
+        }
+    }
+}
+
+/// The image processor for a VLM: Qwen3-VL's normalisation (mean = std = 0.5), images kept at
+/// their size when it is already a multiple of `patch × merge` (no minimum upscaling).
+pub fn image_processor(vlm: &Qwen3VlConfig) -> ImageProcessor {
+    let v = &vlm.vision;
+    let factor = (v.patch_size * v.spatial_merge_size) as u64;
+    ImageProcessor {
+        config: VisionPreprocess {
+            min_pixels: factor * factor,
+            max_pixels: 16_777_216,
+            patch_size: v.patch_size,
+            temporal_patch_size: v.temporal_patch_size,
+            merge_size: v.spatial_merge_size,
+            rescale_factor: 1.0 / 255.0,
+            image_mean: [0.5; 3],
+            image_std: [0.5; 3],
+        },
+    }
+}
+
+/// Reads a VLM config file: an HF `config.json`.
+fn read_vlm_config(path: &Path) -> Result<Qwen3VlConfig> {
+    Ok(Qwen3VlConfig::load(path)?)
+}
+
+/// The random VLM's config with the tokenizer's vocabulary and special-token ids.
+fn fit_to_tokenizer(mut vlm: Qwen3VlConfig, tokenizer: &Tokenizer, path: &Path) -> Result<Qwen3VlConfig> {
+    let id = |name: &str| {
+        tokenizer
+            .token_id(name)
+            .with_context(|| format!("{}: the tokenizer has no `{name}` token", path.display()))
+    };
+    vlm.text.vocab_size = tokenizer.vocab_size();
+    vlm.image_token_id = id("<|image_pad|>")?;
+    vlm.video_token_id = id("<|video_pad|>")?;
+    vlm.vision_start_token_id = id("<|vision_start|>")?;
+    vlm.vision_end_token_id = id("<|vision_end|>")?;
+    Ok(vlm)
+}
+
+/// The parameters trained at `head_lr`.
+fn head_modules(model: &SpanNav) -> Vec<&dyn ModuleVisit> {
+    let mut parts: Vec<&dyn ModuleVisit> =
+        vec![&model.action_query, &model.view_embed, &model.time_embed, &model.action_head];
+    if let Some(s) = &model.spatial {
+        parts.extend([&s.o2h as &dyn ModuleVisit, &s.h2o, &s.queries]);
+    }
+    parts
+}
+
+/// Object-safe visiting of a module by the gradient mover.
+trait ModuleVisit {
+    fn visit_mover(&self, mover: &mut Mover);
+}
+
+impl<M: Module> ModuleVisit for M {
+    fn visit_mover(&self, mover: &mut Mover) {
+        self.visit(mover);
+    }
+}
+
+/// Moves the visited parameters' gradients from one set to another.
+struct Mover<'a> {
+    from: &'a mut GradientsParams,
+    to: GradientsParams,
+}
+
+impl ModuleVisitor for Mover<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.from.remove::<D>(param.id) {
+            self.to.register(param.id, g);
+        }
+    }
+}
+
+/// Splits `grads` into (backbone, heads).
+fn split_heads(model: &SpanNav, mut grads: GradientsParams) -> (GradientsParams, GradientsParams) {
+    let mut mover = Mover { from: &mut grads, to: GradientsParams::new() };
+    for part in head_modules(model) {
+        part.visit_mover(&mut mover);
+    }
+    let heads = mover.to;
+    (grads, heads)
+}
+
+/// Everything a stage needs once set up.
+struct Setup {
+    config: TrainConfig,
+    run: RunDir,
+    resume_from: Option<PathBuf>,
+    /// Where the initial weights come from for a new stage-2 run.
+    from: Option<PathBuf>,
+}
+
+fn setup(args: &StageArgs) -> Result<Setup> {
+    if args.resume {
+        let run = RunDir::open(&args.out)?;
+        let used: TrainConfig = load_toml(&run.config_path())?;
+        if let Some(given) = &args.config {
+            let config: TrainConfig = load_toml(given)?;
+            if config != used {
+                bail!(
+                    "{}: differs from {}, the config the run started with",
+                    given.display(),
+                    run.config_path().display()
+                );
+            }
+        }
+        let keep = args.stage.run_config(&used).keep_checkpoints;
+        let (_, checkpoint) = run.checkpoints(keep).latest_or_error()?;
+        return Ok(Setup { config: used, run, resume_from: Some(checkpoint), from: None });
+    }
+    let config_path = args.config.clone().context("--config is required to start a run")?;
+    let config: TrainConfig = load_toml(&config_path)?;
+    let from = match args.stage {
+        StageKind::One => None,
+        StageKind::Two => {
+            let from = args.from.clone().context("stage 2 needs --from, a stage-1 run directory")?;
+            for file in [MODEL_FILE, TOKENIZER_FILE, VLM_CONFIG_FILE] {
+                if !from.join(file).is_file() {
+                    bail!("{}: no {file}; is it a finished `train stage1` run?", from.display());
+                }
+            }
+            Some(from)
+        }
+    };
+    // Everything that can fail on user input is checked before the run directory exists.
+    let dataset = open_dataset(&config.dataset, &config_path)?;
+    let vq = &config.vqvae.model;
+    check_dataset(&dataset, vq.height_slices, vq.grid, config.span_nav.waypoints)
+        .with_context(|| format!("{}", config_path.display()))?;
+    let sc = args.stage.run_config(&config);
+    for split in ["train", "val"] {
+        Corpus::load(
+            &dataset,
+            split,
+            split == "train" && args.stage == StageKind::One,
+            &sc.no_occupancy_tasks,
+        )?;
+    }
+    if args.stage == StageKind::One && config.stage1.ed_init && config.span_nav.occupancy {
+        let weights = config.stage1.vqvae_from.join(crate::vqvae::trainer::WEIGHTS_FILE);
+        if !weights.is_file() {
+            bail!(
+                "{}: key `stage1.vqvae_from`: {} does not exist; run `train vqvae` first or set \
+                 `stage1.ed_init = false`",
+                config_path.display(),
+                weights.display()
+            );
+        }
+    }
+    if config.vlm.weights.is_none() && from.is_none() {
+        read_vlm_config(&config.vlm.config)
+            .with_context(|| format!("{}: key `vlm.config`", config_path.display()))?;
+    }
+    let run = RunDir::create(&args.out)?;
+    run.write_config(&toml::to_string(&config)?)?;
+    Ok(Setup { config, run, resume_from: None, from })
+}
+
+/// Builds the model, tokenizer and VLM config of a new or resumed run (weights loaded).
+fn build(
+    setup: &Setup,
+    stage: StageKind,
+    corpus: &Corpus,
+    device: &Device,
+) -> Result<(SpanNav, Tokenizer, Qwen3VlConfig)> {
+    let config = &setup.config;
+    let root = setup.run.root();
+    let tokenizer_path = root.join(TOKENIZER_FILE);
+    let vlm_path = root.join(VLM_CONFIG_FILE);
+    let mut hf_weights = None;
+    if setup.resume_from.is_none() {
+        if let Some(from) = &setup.from {
+            std::fs::copy(from.join(TOKENIZER_FILE), &tokenizer_path).context("copying the tokenizer")?;
+            std::fs::copy(from.join(VLM_CONFIG_FILE), &vlm_path).context("copying the VLM config")?;
+        } else if let Some(dir) = &config.vlm.weights {
+            std::fs::copy(dir.join(TOKENIZER_FILE), &tokenizer_path)
+                .with_context(|| format!("{}: cannot copy tokenizer.json", dir.display()))?;
+            std::fs::copy(dir.join("config.json"), &vlm_path)
+                .with_context(|| format!("{}: cannot copy config.json", dir.display()))?;
+            hf_weights = Some(dir.clone());
+        } else {
+            train_tokenizer(&corpus.texts(), &config.tokenizer, &tokenizer_path)?;
+            let tokenizer = Tokenizer::from_file(&tokenizer_path)?;
+            let vlm = fit_to_tokenizer(read_vlm_config(&config.vlm.config)?, &tokenizer, &tokenizer_path)?;
+            write_atomic(&vlm_path, serde_json::to_string_pretty(&vlm_json(&vlm))?.as_bytes())?;
+        }
+    }
+    let tokenizer = Tokenizer::from_file(&tokenizer_path)?;
+    let vlm = read_vlm_config(&vlm_path)?;
+    device.seed(config.seed);
+    let mut model = SpanNav::new(&config.span_nav, &vlm, &config.vqvae.model, device).materialize();
+    let load = |model: SpanNav, path: &Path| -> Result<SpanNav> {
+        model.try_load_file(path).with_context(|| format!("{}: cannot load the model", path.display()))
+    };
+    if let Some(checkpoint) = &setup.resume_from {
+        model = load(model, &checkpoint.join(MODEL_FILE))?;
+    } else if let Some(from) = &setup.from {
+        model = load(model, &from.join(MODEL_FILE))?;
+    } else {
+        if let Some(dir) = hf_weights {
+            let checkpoint = Checkpoint::open(&dir)?;
+            model.vlm = load_weights(model.vlm, &checkpoint)?;
+        }
+        if let (true, Some(spatial)) =
+            (stage == StageKind::One && config.stage1.ed_init, model.spatial.as_mut())
+        {
+            let path = config.stage1.vqvae_from.join(crate::vqvae::trainer::WEIGHTS_FILE);
+            let mut store = SafetensorsStore::from_file(&path);
+            spatial.occ.load_from(&mut store).map_err(|e| {
+                anyhow::anyhow!("{}: cannot load the VQ-VAE (ED initialisation): {e}", path.display())
+            })?;
+        }
+    }
+    Ok((model.freeze(stage.run_config(config).freeze), tokenizer, vlm))
+}
+
+/// The HF `config.json` form of a VLM config (what `Qwen3VlConfig::load` reads).
+pub fn vlm_json(vlm: &Qwen3VlConfig) -> serde_json::Value {
+    let t = &vlm.text;
+    let v = &vlm.vision;
+    json!({
+        "model_type": "qwen3_vl",
+        "image_token_id": vlm.image_token_id,
+        "video_token_id": vlm.video_token_id,
+        "vision_start_token_id": vlm.vision_start_token_id,
+        "vision_end_token_id": vlm.vision_end_token_id,
+        "tie_word_embeddings": vlm.tie_word_embeddings,
+        "text_config": {
+            "vocab_size": t.vocab_size, "hidden_size": t.hidden_size, "intermediate_size": t.intermediate_size,
+            "num_hidden_layers": t.num_hidden_layers, "num_attention_heads": t.num_attention_heads,
+            "num_key_value_heads": t.num_key_value_heads, "head_dim": t.head_dim, "rms_norm_eps": t.rms_norm_eps,
+            "attention_bias": t.attention_bias, "rope_theta": t.rope_theta,
+            "rope_scaling": {"mrope_section": t.mrope_section, "mrope_interleaved": t.mrope_interleaved}
+        },
+        "vision_config": {
+            "depth": v.depth, "hidden_size": v.hidden_size, "intermediate_size": v.intermediate_size,
+            "num_heads": v.num_heads, "in_channels": v.in_channels, "patch_size": v.patch_size,
+            "temporal_patch_size": v.temporal_patch_size, "spatial_merge_size": v.spatial_merge_size,
+            "out_hidden_size": v.out_hidden_size, "num_position_embeddings": v.num_position_embeddings,
+            "deepstack_visual_indexes": v.deepstack_visual_indexes, "rope_theta": v.rope_theta
+        }
+    })
+}
+
+/// Running means of the loss terms over a logging window.
+#[derive(Default)]
+struct Window {
+    sums: BTreeMap<String, f64>,
+    micro_batches: u64,
+    rows: u64,
+    seconds: f64,
+}
+
+impl Window {
+    fn add(&mut self, terms: &[(&'static str, f64)]) {
+        for (name, v) in terms {
+            *self.sums.entry((*name).to_owned()).or_default() += v;
+        }
+        self.micro_batches += 1;
+    }
+
+    fn means(&self) -> BTreeMap<String, f64> {
+        let n = self.micro_batches.max(1) as f64;
+        self.sums.iter().map(|(k, v)| (k.clone(), v / n)).collect()
+    }
+}
+
+/// Runs a stage; returns what it wrote to `report.json`.
+pub fn run(args: &StageArgs) -> Result<StageReport> {
+    let setup = setup(args)?;
+    let config = setup.config.clone();
+    let stage = args.stage;
+    let sc = stage.run_config(&config).clone();
+    let dataset = Dataset::open(&config.dataset)?;
+    let annotated_only = stage == StageKind::One;
+    let corpus = Corpus::load(&dataset, "train", annotated_only, &sc.no_occupancy_tasks)?;
+    let val = Corpus::load(&dataset, "val", false, &sc.no_occupancy_tasks)?;
+    let tasks = corpus.weighted_tasks(&sc.mix)?;
+
+    let inference = args.backend.device()?;
+    let device = inference.clone().autodiff();
+    let (mut model, tokenizer, vlm) = build(&setup, stage, &corpus, &device)?;
+    let processor = image_processor(&vlm);
+    let mut optimizer: ModuleOptimizer =
+        AdamWConfig::new().with_weight_decay(sc.optim.weight_decay as f32).init();
+    let mut start = 0;
+    if let Some(checkpoint) = &setup.resume_from {
+        let state = TrainState::load(checkpoint)?;
+        if state.seed != config.seed {
+            bail!("{}: seed {} differs from the config's {}", checkpoint.display(), state.seed, config.seed);
+        }
+        let path = checkpoint.join(OPTIMIZER_FILE);
+        optimizer = optimizer
+            .load(&path)
+            .with_context(|| format!("{}: cannot load the optimizer", path.display()))?;
+        start = state.step;
+    }
+    let total = sc.steps;
+    let end = args.max_steps.map_or(total, |m| m.min(total));
+    let schedule = sc.optim.schedule(total);
+    let head_scale = sc.head_lr / sc.optim.lr;
+    let mut metrics = setup.run.metrics(setup.resume_from.as_ref().map(|_| start))?;
+    let config_text = std::fs::read_to_string(setup.run.config_path())?;
+    let inputs = Inputs {
+        dataset: &dataset,
+        corpus: &corpus,
+        tokenizer: &tokenizer,
+        processor: &processor,
+        no_occupancy: &sc.no_occupancy_tasks,
+    };
+    let name = format!("stage{}", stage.number());
+    let bar = step_bar(start, end);
+    bar.set_prefix(name.clone());
+    let mut window = Window::default();
+    let (mut first, mut last) = (None, BTreeMap::new());
+    let mut train_seconds = 0.0;
+    let mut total_rows = 0u64;
+    for step in start..end {
+        let started = Instant::now();
+        let mut accumulator = GradientsAccumulator::<SpanNav>::new();
+        for micro in 0..sc.grad_accum {
+            let mut rng = batch_rng(config.seed, step, micro);
+            let drawn = corpus.draw_nav(&tasks, &config.span_nav.history, sc.batch_size, &mut rng);
+            let qa_rows = corpus.draw_qa(sc.qa_batch_size, &mut rng);
+            let nav = inputs.nav(&model, &drawn, &device)?;
+            let out = model.forward(&nav.inputs, nav.occupancy.as_ref(), stage.forcing())?;
+            let qa = if qa_rows.is_empty() {
+                None
+            } else {
+                Some(model.qa_forward(&inputs.qa(&model, &qa_rows, &device)?)?)
+            };
+            let losses =
+                stage_loss(stage, &sc.loss, &out, nav.occupancy.as_ref(), &nav.trajectories, qa.as_ref());
+            let mut host: Vec<(&'static str, f64)> = Vec::with_capacity(losses.terms.len() + 1);
+            host.push(("loss", f64::from(losses.total.clone().into_scalar::<f32>())));
+            for (n, t) in &losses.terms {
+                host.push((n, f64::from(t.clone().into_scalar::<f32>())));
+            }
+            if let Some((bad, v)) = host.iter().find(|(_, v)| !v.is_finite()) {
+                let kept = setup.run.checkpoints(sc.keep_checkpoints).latest()?;
+                bail!(
+                    "step {}: the loss term `{bad}` is {v}; stopping with nothing written for this step (last good \
+                     checkpoint: {}). Lower `{name}.optim.lr` / `{name}.head_lr` or raise `{name}.optim.grad_clip`.",
+                    step + 1,
+                    kept.map_or("none".to_owned(), |(_, p)| p.display().to_string())
+                );
+            }
+            window.add(&host);
+            window.rows += (drawn.len() + qa_rows.len()) as u64;
+            let grads =
+                GradientsParams::from_grads(losses.total.div_scalar(sc.grad_accum as f64).backward(), &model);
+            accumulator.accumulate(&model, grads);
+        }
+        let mut grads = accumulator.grads();
+        let grad_norm = clip_global_norm(&model, &mut grads, sc.optim.grad_clip);
+        let (backbone, heads) = split_heads(&model, grads);
+        let lr = schedule.lr(step);
+        model = optimizer.step(lr, model, backbone);
+        model = optimizer.step(lr * head_scale, model, heads);
+        let seconds = started.elapsed().as_secs_f64();
+        train_seconds += seconds;
+        window.seconds += seconds;
+        let done = step + 1;
+        if done % sc.log_every == 0 || done == end {
+            let means = window.means();
+            let rate = window.rows as f64 / window.seconds.max(1e-9);
+            total_rows += window.rows;
+            let mut record = serde_json::Map::new();
+            record.insert("kind".into(), json!("train"));
+            record.insert("step".into(), json!(done));
+            for (k, v) in &means {
+                record.insert(k.clone(), json!(v));
+            }
+            record.insert("lr".into(), json!(lr));
+            record.insert("grad_norm".into(), json!(grad_norm));
+            record.insert("samples_per_second".into(), json!(rate));
+            metrics.append(&record.into())?;
+            let terms: Vec<String> = means.iter().map(|(k, v)| format!("{k} {v:.4}")).collect();
+            bar.set_message(format!("{}  {rate:.1} samples/s", terms.join(" ")));
+            first.get_or_insert_with(|| means.clone());
+            last = means;
+            window = Window::default();
+        }
+        if done % sc.checkpoint_every == 0 || done == end {
+            let state = TrainState { step: done, epoch: 0, batch_in_epoch: done, seed: config.seed };
+            setup.run.checkpoints(sc.keep_checkpoints).save(done, |dir| {
+                model.clone().save_file(dir.join(MODEL_FILE))?;
+                optimizer.save(dir.join(OPTIMIZER_FILE))?;
+                state.save(dir)?;
+                std::fs::write(dir.join(CONFIG_FILE), &config_text)?;
+                Ok(())
+            })?;
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let trained = model.valid();
+    trained.clone().save_file(setup.run.root().join(MODEL_FILE)).context("writing the final model")?;
+    let val_inputs = Inputs { corpus: &val, ..inputs };
+    let evaluation = validate(&trained, &val_inputs, &config, &sc, &inference)?;
+    let report = StageReport {
+        stage: stage.number(),
+        backend: args.backend,
+        steps: end.max(start),
+        total_steps: total,
+        train_seconds,
+        samples_per_second: total_rows as f64 / train_seconds.max(1e-9),
+        first_losses: first.unwrap_or_default(),
+        last_losses: last,
+        val_act: evaluation.0,
+        val_occ: evaluation.1,
+        val_iou: evaluation.2,
+        val_qa: evaluation.3,
+    };
+    let mut record = serde_json::Map::new();
+    record.insert("kind".into(), json!("val"));
+    record.insert("step".into(), json!(report.steps));
+    record.insert("act".into(), json!(report.val_act));
+    record.insert("occ".into(), json!(report.val_occ));
+    record.insert("iou".into(), json!(report.val_iou));
+    record.insert("qa".into(), json!(report.val_qa));
+    metrics.append(&record.into())?;
+    setup.run.write_report(&report)?;
+    Ok(report)
+}
+
+/// `(L_act, L_occ, occupied IoU, L_qa)` on `val_rows` validation rows, planned as at inference.
+fn validate(
+    model: &SpanNav,
+    inputs: &Inputs,
+    config: &TrainConfig,
+    sc: &StageRun,
+    device: &Device,
+) -> Result<(f64, f64, f64, Option<f64>)> {
+    let tasks = inputs
+        .corpus
+        .weighted_tasks(&sc.mix)
+        .or_else(|_| inputs.corpus.weighted_tasks(&Default::default()))?;
+    // Validation draws from its own stream, the same at the end of every run of a config.
+    let mut rng = batch_rng(config.seed, u64::MAX, 0);
+    let (mut act, mut occ, mut batches, mut occ_batches) = (0.0, 0.0, 0usize, 0usize);
+    let mut iou = IouCounts::default();
+    let mut done = 0;
+    while done < sc.val_rows {
+        let n = sc.batch_size.min(sc.val_rows - done);
+        let drawn = inputs.corpus.draw_nav(&tasks, &config.span_nav.history, n, &mut rng);
+        let nav = inputs.nav(model, &drawn, device)?;
+        let out = model.forward(&nav.inputs, None, Forcing::Student)?;
+        act += f64::from(super::losses::action_loss(&out.trajectory, &nav.trajectories).into_scalar::<f32>());
+        if let (Some(logits), Some(o)) = (&out.occupancy_logits, &nav.occupancy) {
+            occ += f64::from(occupancy_loss(logits, Some(o)).into_scalar::<f32>());
+            let idx: Vec<i64> = o.rows.iter().map(|&r| r as i64).collect();
+            let rows = Tensor::<1, Int>::from_data(TensorData::new(idx, [o.rows.len()]), device);
+            iou.add(logits.clone().select(0, rows), o.grids.clone());
+            occ_batches += 1;
+        }
+        batches += 1;
+        done += n;
+    }
+    let qa = if sc.qa_batch_size > 0 && !inputs.corpus.qa.is_empty() {
+        let rows = inputs.corpus.draw_qa(sc.val_rows.min(inputs.corpus.qa.len()).max(1), &mut rng);
+        let mut total = 0.0;
+        let chunks: Vec<&[usize]> = rows.chunks(sc.qa_batch_size).collect();
+        for chunk in &chunks {
+            total += f64::from(
+                qa_loss(&model.qa_forward(&inputs.qa(model, chunk, device)?)?).into_scalar::<f32>(),
+            );
+        }
+        Some(total / chunks.len() as f64)
+    } else {
+        None
+    };
+    Ok((act / batches.max(1) as f64, occ / occ_batches.max(1) as f64, iou.iou(), qa))
+}

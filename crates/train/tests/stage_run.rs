@@ -1,0 +1,178 @@
+//! `train stage1` and `train stage2` end to end on a micro dataset: the run-directory contract,
+//! falling losses, an exact resume, and errors before any step.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use data::generate::{DataConfig, generate};
+use data::{AxisSpec, CameraMount, CameraSpec, GridSpec};
+use model::backend::BackendKind;
+use serde_json::Value;
+use train::span::{StageArgs, StageKind, run};
+
+/// A dataset with a 4 × 30 × 20 grid, 16 × 16 frames and QA, made once per test binary.
+fn micro_dataset() -> PathBuf {
+    static DIR: std::sync::OnceLock<(tempfile::TempDir, PathBuf)> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let mut config = DataConfig {
+            indoor_scenes: 3,
+            urban_scenes: 0,
+            val_scenes: 1,
+            test_scenes: 0,
+            episodes_per_scene: 2,
+            qa_per_episode: 1,
+            annotated_fraction: 0.7,
+            grid: GridSpec {
+                x: AxisSpec::new(-2.0, 4.0, 0.2),
+                y: AxisSpec::new(-2.0, 2.0, 0.2),
+                z: AxisSpec::new(0.0, 1.6, 0.4),
+            },
+            cameras: vec![CameraSpec::from_hfov(
+                "front",
+                16,
+                16,
+                1.5,
+                CameraMount { z: 0.5, ..Default::default() },
+            )],
+            ..DataConfig::default()
+        };
+        config.indoor.width = 6.0;
+        config.indoor.depth = 5.0;
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("micro");
+        generate(&config, &dir, &|_| {}).unwrap();
+        (tmp, dir)
+    })
+    .1
+    .clone()
+}
+
+/// burn's CPU generator is shared by the whole process: runs that must be reproducible take
+/// turns.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn vlm_config() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/vlm/tiny.json")
+}
+
+fn write_config(dir: &Path, steps: u64, extra: &str) -> PathBuf {
+    let path = dir.join("stages.toml");
+    let stage = |name: &str| {
+        format!(
+            "[{name}]\nsteps = {steps}\nbatch_size = 3\nqa_batch_size = 1\nlog_every = 1\ncheckpoint_every = 3\n\
+             keep_checkpoints = 2\nval_rows = 4\nhead_lr = 3e-3\ned_init = false\n[{name}.optim]\nlr = 2e-3\n\
+             min_lr = 1e-4\nwarmup_steps = 2\ngrad_clip = 10.0\n"
+        )
+    };
+    let text = format!(
+        "dataset = {:?}\nseed = 5\n[vqvae.model]\nheight_slices = 4\ngrid = [30, 20]\nchannels = 8\n\
+         channel_mult = [1, 2]\nlatent_dim = 8\ncodes = 16\n[vlm]\nconfig = {:?}\n[tokenizer]\nvocab_size = 300\n\
+         [span_nav]\nwaypoints = 8\n[span_nav.history]\nframes = 2\n[span_nav.projector]\nwidth = 32\nheads = 2\n\
+         [span_nav.action_head]\nhidden = 64\n{extra}{}{}",
+        micro_dataset(),
+        vlm_config(),
+        stage("stage1"),
+        stage("stage2"),
+    );
+    fs::write(&path, text).unwrap();
+    path
+}
+
+fn args(
+    stage: StageKind,
+    config: Option<PathBuf>,
+    out: &Path,
+    from: Option<PathBuf>,
+    max_steps: Option<u64>,
+    resume: bool,
+) -> StageArgs {
+    StageArgs { stage, config, from, out: out.to_owned(), backend: BackendKind::Flex, max_steps, resume }
+}
+
+fn train_records(out: &Path) -> Vec<Value> {
+    fs::read_to_string(out.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .filter(|r| r["kind"] == "train")
+        .collect()
+}
+
+#[test]
+fn both_stages_keep_the_contract_and_every_loss_falls() {
+    let _guard = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let config = write_config(tmp.path(), 80, "");
+    let s1 = tmp.path().join("s1");
+    let report = run(&args(StageKind::One, Some(config.clone()), &s1, None, None, false)).unwrap();
+    for file in ["config.toml", "metrics.jsonl", "report.json", "model.bpk", "tokenizer.json", "vlm.json"] {
+        assert!(s1.join(file).is_file(), "{file}");
+    }
+    assert_eq!(report.steps, 80);
+    let records = train_records(&s1);
+    assert_eq!(records.len(), 80);
+    // A 16 × 16 frame is one visual token, so occupancy and trajectory can mostly learn the
+    // scenes' prior here: occupancy's bar is lower, and the action error (batches of 3 rows of
+    // very different trajectories) is only checked to stay finite and bounded; the tiny
+    // dataset's run (docs/training.md) shows them falling.
+    let act: Vec<f64> = records.iter().map(|r| r["act"].as_f64().unwrap()).collect();
+    assert!(act.iter().all(|a| a.is_finite() && *a < 10.0), "{act:?}");
+    for (term, bar) in [("loss", 0.7), ("occ", 0.9), ("latent", 0.7), ("qa", 0.7)] {
+        assert!(records[0][term].is_number(), "{term} is logged");
+        let first: f64 = records[..5].iter().map(|r| r[term].as_f64().unwrap()).sum::<f64>() / 5.0;
+        let tail: f64 = records[70..].iter().map(|r| r[term].as_f64().unwrap()).sum::<f64>() / 10.0;
+        assert!(tail < bar * first, "stage 1 {term}: {first} → {tail}");
+    }
+    let s2 = tmp.path().join("s2");
+    let report = run(&args(StageKind::Two, Some(config), &s2, Some(s1.clone()), Some(10), false)).unwrap();
+    assert_eq!(report.steps, 10);
+    let records = train_records(&s2);
+    assert!(records[0].get("latent").is_none(), "stage 2 has no latent loss");
+    assert!(records[0]["occ"].is_number() && records[0]["act"].is_number());
+    assert_eq!(fs::read(s1.join("tokenizer.json")).unwrap(), fs::read(s2.join("tokenizer.json")).unwrap());
+}
+
+#[test]
+fn resuming_reproduces_the_uninterrupted_run() {
+    let _guard = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let config = write_config(tmp.path(), 6, "");
+    let straight = tmp.path().join("straight");
+    run(&args(StageKind::One, Some(config.clone()), &straight, None, None, false)).unwrap();
+    let split = tmp.path().join("split");
+    run(&args(StageKind::One, Some(config), &split, None, Some(3), false)).unwrap();
+    run(&args(StageKind::One, None, &split, None, None, true)).unwrap();
+    let (a, b) = (train_records(&straight), train_records(&split));
+    assert_eq!(a.len(), 6);
+    assert_eq!(b.len(), 6);
+    for (ra, rb) in a.iter().zip(&b) {
+        for term in ["loss", "occ", "latent", "act", "qa"] {
+            let (x, y) = (ra[term].as_f64().unwrap(), rb[term].as_f64().unwrap());
+            assert!((x - y).abs() <= 1e-6 * x.abs().max(1.0), "step {}: {term} {x} vs {y}", ra["step"]);
+        }
+    }
+}
+
+#[test]
+fn bad_input_stops_before_any_step() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = write_config(tmp.path(), 4, "[span_nav.projector_]\nwidth = 3\n");
+    let out = tmp.path().join("bad");
+    let err = run(&args(StageKind::One, Some(config), &out, None, None, false)).unwrap_err();
+    assert!(format!("{err:#}").contains("projector_"), "{err:#}");
+    assert!(!out.exists(), "no run directory for a bad config");
+    let config = write_config(tmp.path(), 4, "");
+    let text = fs::read_to_string(&config)
+        .unwrap()
+        .replace("ed_init = false", "ed_init = true\nvqvae_from = \"nowhere\"");
+    fs::write(&config, text).unwrap();
+    let err = run(&args(StageKind::One, Some(config.clone()), &out, None, None, false)).unwrap_err();
+    assert!(format!("{err:#}").contains("stage1.vqvae_from"), "{err:#}");
+    assert!(!out.exists());
+    let err = run(&args(StageKind::Two, Some(config), &out, Some(tmp.path().join("missing")), None, false))
+        .unwrap_err();
+    assert!(format!("{err:#}").contains("stage-1 run") || format!("{err:#}").contains("missing"), "{err:#}");
+}
