@@ -3,6 +3,11 @@
 //! * `cargo xtask bench [-- CRITERION ARGS]`: runs every criterion benchmark of the workspace in
 //!   release mode, then prints one table of medians and throughputs read from criterion's
 //!   result files, so benchmark figures can be quoted from one run.
+//! * `cargo xtask demo`: the whole walk on the embedded default, in release mode: `data generate`
+//!   → `train vqvae` → `train stage1` → `train stage2` → `train export`, each into its usual
+//!   directory (`data/tiny`, `runs/vqvae`, `runs/stage1`, `runs/stage2`, `bundle`), then one
+//!   summary read from the runs' `report.json`. A step whose output already exists is skipped;
+//!   `--fresh` removes them first.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -26,12 +31,134 @@ enum Task {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Generate the tiny dataset, pretrain the VQ-VAE, train both SPAN-Nav stages and export.
+    Demo {
+        /// Remove the demo's outputs first instead of reusing them.
+        #[arg(long)]
+        fresh: bool,
+    },
 }
 
 fn main() -> Result<()> {
     match Cli::parse().command {
         Task::Bench { args } => bench(&args),
+        Task::Demo { fresh } => demo(fresh),
     }
+}
+
+/// One step of the demo: what it writes and the command that writes it.
+struct DemoStep {
+    name: &'static str,
+    output: &'static str,
+    args: &'static [&'static str],
+}
+
+const DEMO: [DemoStep; 5] = [
+    DemoStep {
+        name: "data generate",
+        output: "data/tiny",
+        args: &["-p", "data", "--", "generate", "--config", "configs/data/tiny.toml", "--out", "data/tiny"],
+    },
+    DemoStep {
+        name: "train vqvae",
+        output: "runs/vqvae",
+        args: &["-p", "train", "--", "vqvae", "--config", "configs/tiny.toml", "--out", "runs/vqvae"],
+    },
+    DemoStep {
+        name: "train stage1",
+        output: "runs/stage1",
+        args: &["-p", "train", "--", "stage1", "--config", "configs/tiny.toml", "--out", "runs/stage1"],
+    },
+    DemoStep {
+        name: "train stage2",
+        output: "runs/stage2",
+        args: &[
+            "-p",
+            "train",
+            "--",
+            "stage2",
+            "--config",
+            "configs/tiny.toml",
+            "--from",
+            "runs/stage1",
+            "--out",
+            "runs/stage2",
+        ],
+    },
+    DemoStep {
+        name: "train export",
+        output: "bundle",
+        args: &["-p", "train", "--", "export", "--from", "runs/stage2", "--out", "bundle"],
+    },
+];
+
+fn demo(fresh: bool) -> Result<()> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let build =
+        cargo().current_dir(&root).args(["build", "--release", "-p", "data", "-p", "train"]).status()?;
+    if !build.success() {
+        bail!("building the demo's binaries failed ({build})");
+    }
+    let mut timings = Vec::new();
+    for step in &DEMO {
+        let output = root.join(step.output);
+        if fresh && output.exists() {
+            std::fs::remove_dir_all(&output)
+                .with_context(|| format!("{}: cannot remove", output.display()))?;
+        }
+        if output.exists() {
+            println!("== {}: {} exists, skipped (--fresh reruns it)", step.name, step.output);
+            timings.push((step.name, None));
+            continue;
+        }
+        println!("== {}", step.name);
+        let started = std::time::Instant::now();
+        let status = cargo().current_dir(&root).args(["run", "--release", "-q"]).args(step.args).status()?;
+        if !status.success() {
+            bail!("{} failed ({status})", step.name);
+        }
+        timings.push((step.name, Some(started.elapsed().as_secs_f64())));
+    }
+    println!("\n== summary");
+    for (name, seconds) in &timings {
+        match seconds {
+            Some(s) => println!("{name:<14} {s:>8.1} s"),
+            None => println!("{name:<14}  (reused)"),
+        }
+    }
+    let report = |dir: &str| -> Result<Value> {
+        let path = root.join(dir).join("report.json");
+        let text =
+            std::fs::read_to_string(&path).with_context(|| format!("{}: cannot read", path.display()))?;
+        Ok(serde_json::from_str(&text)?)
+    };
+    let vq = report("runs/vqvae")?;
+    println!("vqvae:  val IoU {:.4} continuous, {:.4} quantized", vq["val_iou"], vq["val_iou_quantized"]);
+    for dir in ["runs/stage1", "runs/stage2"] {
+        let r = report(dir)?;
+        let terms: Vec<String> = r["last_losses"]
+            .as_object()
+            .map(|m| {
+                m.iter()
+                    .map(|(k, v)| {
+                        format!(
+                            "{k} {:.3} (from {:.3})",
+                            v.as_f64().unwrap_or(f64::NAN),
+                            r["first_losses"][k].as_f64().unwrap_or(f64::NAN)
+                        )
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        println!(
+            "{dir}: {}; val act {:.4}, occupancy IoU {:.4}",
+            terms.join(", "),
+            r["val_act"].as_f64().unwrap_or(f64::NAN),
+            r["val_iou"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    println!("bundle: {}", root.join("bundle").display());
+    Ok(())
 }
 
 fn cargo() -> Command {

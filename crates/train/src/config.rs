@@ -128,6 +128,9 @@ pub struct StageRun {
     pub freeze: Freeze,
     /// Tasks whose occupancy labels are never used (SPAN-Nav Generalize: `["vln"]`).
     pub no_occupancy_tasks: Vec<TaskKind>,
+    /// Recompute memory-bound activations in the backward pass (burn's balanced gradient
+    /// checkpointing): less memory for a full-size model, more compute.
+    pub gradient_checkpointing: bool,
     /// Stage 1 only: initialise the occupancy encoder and decoder from `vqvae_from` (ED
     /// initialisation); `false` starts them random (the ablation).
     pub ed_init: bool,
@@ -152,6 +155,7 @@ impl StageRun {
             head_lr: 1e-3,
             freeze: Freeze::default(),
             no_occupancy_tasks: Vec::new(),
+            gradient_checkpointing: false,
             ed_init: true,
             vqvae_from: PathBuf::from("runs/vqvae"),
         }
@@ -207,20 +211,23 @@ impl Default for VqVaeRun {
     }
 }
 
+/// Fails with the first key whose count is 0.
+fn require_counts(counts: &[(&str, u64)]) -> Result<(), Invalid> {
+    match counts.iter().find(|&&(_, n)| n == 0) {
+        Some(&(key, _)) => Err(Invalid::new(key, "expected at least 1")),
+        None => Ok(()),
+    }
+}
+
 impl Validate for VqVaeRun {
     fn validate(&self) -> Result<(), Invalid> {
-        let counts = [
+        require_counts(&[
             ("batch_size", self.batch_size as u64),
             ("epochs", self.epochs),
             ("log_every", self.log_every),
             ("checkpoint_every", self.checkpoint_every),
             ("keep_checkpoints", self.keep_checkpoints as u64),
-        ];
-        for (key, n) in counts {
-            if n == 0 {
-                return Err(Invalid::new(key, "expected at least 1"));
-            }
-        }
+        ])?;
         self.model.validate().map_err(|e| e.within("model"))?;
         self.loss.validate().map_err(|e| e.within("loss"))?;
         self.optim.validate().map_err(|e| e.within("optim"))
@@ -229,19 +236,14 @@ impl Validate for VqVaeRun {
 
 impl Validate for StageRun {
     fn validate(&self) -> Result<(), Invalid> {
-        let counts = [
+        require_counts(&[
             ("steps", self.steps),
             ("batch_size", self.batch_size as u64),
             ("grad_accum", self.grad_accum as u64),
             ("log_every", self.log_every),
             ("checkpoint_every", self.checkpoint_every),
             ("keep_checkpoints", self.keep_checkpoints as u64),
-        ];
-        for (key, n) in counts {
-            if n == 0 {
-                return Err(Invalid::new(key, "expected at least 1"));
-            }
-        }
+        ])?;
         let mix =
             [("mix.pointgoal", self.mix.pointgoal), ("mix.vln", self.mix.vln), ("mix.urban", self.mix.urban)];
         for (key, w) in mix {

@@ -6,6 +6,7 @@ pub mod checkpoint;
 pub mod clip;
 pub mod config;
 pub mod optim;
+pub mod plot;
 pub mod progress;
 pub mod run_dir;
 pub mod span;

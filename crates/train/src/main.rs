@@ -22,45 +22,45 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Pretrain the occupancy VQ-VAE on a dataset's occupancy samples.
+    ///
+    /// The run directory gets config.toml, metrics.jsonl, checkpoints/, report.json and
+    /// model.safetensors.
     Vqvae {
-        /// Training config (TOML); required unless --resume.
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Run directory: config.toml, metrics.jsonl, checkpoints/, report.json, model.safetensors.
-        #[arg(long)]
-        out: PathBuf,
-        /// flex | ndarray | wgpu (wgpu needs `--features wgpu`).
-        #[arg(long, default_value = "flex")]
-        backend: BackendKind,
-        /// Stop after this many steps in all (the schedule stays that of the full run).
-        #[arg(long)]
-        max_steps: Option<u64>,
-        /// Continue from the latest checkpoint in --out.
-        #[arg(long)]
-        resume: bool,
+        #[command(flatten)]
+        run: RunCli,
     },
     /// SPAN-Nav stage I: teacher forcing on ground-truth occupancy latents.
     Stage1 {
         #[command(flatten)]
-        run: StageCli,
+        run: RunCli,
     },
     /// SPAN-Nav stage II: student forcing on self-predicted latents, from a stage-1 run.
     Stage2 {
         #[command(flatten)]
-        run: StageCli,
+        run: RunCli,
         /// The stage-1 run directory to start from.
         #[arg(long)]
         from: Option<PathBuf>,
     },
+    /// Write a stage run's model as the deployable bundle (config.json, model.safetensors with
+    /// HF names, span_nav.json, span_nav.safetensors with the VQ-VAE decoder, tokenizer.json).
+    Export {
+        /// A finished `train stage1` or `train stage2` run directory.
+        #[arg(long)]
+        from: PathBuf,
+        /// The bundle directory (must not exist).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
+/// What every training subcommand takes.
 #[derive(clap::Args)]
-struct StageCli {
+struct RunCli {
     /// Training config (TOML); required unless --resume.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Run directory: config.toml, metrics.jsonl, checkpoints/, report.json, model.bpk,
-    /// tokenizer.json, vlm.json.
+    /// Run directory (the contract of docs/training.md).
     #[arg(long)]
     out: PathBuf,
     /// flex | ndarray | wgpu (wgpu needs `--features wgpu`).
@@ -86,7 +86,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Vqvae { config, out, backend, max_steps, resume } => {
+        Command::Vqvae { run: RunCli { config, out, backend, max_steps, resume } } => {
             pin_default_device(backend);
             let report = vqvae::run(&VqVaeArgs { config, out: out.clone(), backend, max_steps, resume })?;
             println!(
@@ -101,11 +101,15 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Stage1 { run } => stage(StageKind::One, run, None)?,
         Command::Stage2 { run, from } => stage(StageKind::Two, run, from)?,
+        Command::Export { from, out } => {
+            span::export(&from, &out)?;
+            println!("{}: bundle of {}", out.display(), from.display());
+        }
     }
     Ok(())
 }
 
-fn stage(kind: StageKind, cli: StageCli, from: Option<PathBuf>) -> Result<()> {
+fn stage(kind: StageKind, cli: RunCli, from: Option<PathBuf>) -> Result<()> {
     pin_default_device(cli.backend);
     let args = StageArgs {
         stage: kind,

@@ -4,54 +4,37 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use data::generate::{DataConfig, generate};
-use data::{AxisSpec, CameraMount, CameraSpec, GridSpec};
 use model::backend::BackendKind;
 use serde_json::Value;
 use train::span::{StageArgs, StageKind, run};
 
+mod common;
+
+use common::serial;
+
 /// A dataset with a 4 × 30 × 20 grid, 16 × 16 frames and QA, made once per test binary.
 fn micro_dataset() -> PathBuf {
     static DIR: std::sync::OnceLock<(tempfile::TempDir, PathBuf)> = std::sync::OnceLock::new();
-    DIR.get_or_init(|| {
-        let mut config = DataConfig {
-            indoor_scenes: 3,
-            urban_scenes: 0,
-            val_scenes: 1,
-            test_scenes: 0,
-            episodes_per_scene: 2,
-            qa_per_episode: 1,
-            annotated_fraction: 0.7,
-            grid: GridSpec {
-                x: AxisSpec::new(-2.0, 4.0, 0.2),
-                y: AxisSpec::new(-2.0, 2.0, 0.2),
-                z: AxisSpec::new(0.0, 1.6, 0.4),
-            },
-            cameras: vec![CameraSpec::from_hfov(
-                "front",
-                16,
-                16,
-                1.5,
-                CameraMount { z: 0.5, ..Default::default() },
-            )],
-            ..DataConfig::default()
-        };
-        config.indoor.width = 6.0;
-        config.indoor.depth = 5.0;
-        let tmp = tempfile::tempdir().unwrap();
-        let dir = tmp.path().join("micro");
-        generate(&config, &dir, &|_| {}).unwrap();
-        (tmp, dir)
+    common::micro_dataset(&DIR, |c| {
+        c.indoor_scenes = 3;
+        c.val_scenes = 1;
+        c.test_scenes = 0;
+        c.episodes_per_scene = 2;
+        c.qa_per_episode = 1;
+        c.annotated_fraction = 0.7;
     })
-    .1
-    .clone()
 }
 
-/// burn's CPU generator is shared by the whole process: runs that must be reproducible take
-/// turns.
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+/// One preprocessed 16 × 16 camera frame (grid [1, 2, 2]) of the tiny VLM (patch 8).
+fn frame(device: &burn::prelude::Device) -> model::qwen3vl::Visual {
+    let values: Vec<f32> = (0..4 * 384).map(|i| ((i as f32) * 0.01).sin()).collect();
+    model::qwen3vl::Visual {
+        pixel_values: burn::prelude::Tensor::from_data(
+            burn::prelude::TensorData::new(values, [4, 384]),
+            device,
+        ),
+        grids: vec![[1, 2, 2]],
+    }
 }
 
 fn vlm_config() -> PathBuf {
@@ -108,7 +91,9 @@ fn both_stages_keep_the_contract_and_every_loss_falls() {
     let config = write_config(tmp.path(), 80, "");
     let s1 = tmp.path().join("s1");
     let report = run(&args(StageKind::One, Some(config.clone()), &s1, None, None, false)).unwrap();
-    for file in ["config.toml", "metrics.jsonl", "report.json", "model.bpk", "tokenizer.json", "vlm.json"] {
+    for file in
+        ["config.toml", "metrics.jsonl", "report.json", "model.bpk", "tokenizer.json", "vlm.json", "loss.png"]
+    {
         assert!(s1.join(file).is_file(), "{file}");
     }
     assert_eq!(report.steps, 80);
@@ -126,6 +111,34 @@ fn both_stages_keep_the_contract_and_every_loss_falls() {
         let tail: f64 = records[70..].iter().map(|r| r[term].as_f64().unwrap()).sum::<f64>() / 10.0;
         assert!(tail < bar * first, "stage 1 {term}: {first} → {tail}");
     }
+    // The exported bundle loads through `crates/model` alone and plans like the trained model.
+    let bundle = tmp.path().join("bundle");
+    train::span::export(&s1, &bundle).unwrap();
+    let loaded = model::span_nav::load_bundle(&bundle, &burn::prelude::Device::flex()).unwrap();
+    let trained = {
+        use burn::module::Module;
+        let vlm = model::qwen3vl::Qwen3VlConfig::load(&s1.join("vlm.json")).unwrap();
+        model::span_nav::SpanNav::new(
+            &loaded.config.span_nav,
+            &vlm,
+            &loaded.config.vqvae,
+            &burn::prelude::Device::flex(),
+        )
+        .try_load_file(s1.join("model.bpk"))
+        .unwrap()
+    };
+    let plan = |m: &model::span_nav::SpanNav| {
+        let views = frame(&burn::prelude::Device::flex());
+        model::span_nav::PlannerSession::new(m, vec![1, 2, 3], vec![4], 0).step(&views).unwrap().trajectory
+    };
+    let (a, b) = (plan(&loaded.model), plan(&trained));
+    assert_eq!(a.len(), 8);
+    for (wa, wb) in a.iter().zip(&b) {
+        for k in 0..3 {
+            assert!((wa[k] - wb[k]).abs() < 1e-5, "{a:?} vs {b:?}");
+        }
+    }
+    assert!(train::span::export(&s1, &bundle).is_err(), "an existing bundle is not overwritten");
     let s2 = tmp.path().join("s2");
     let report = run(&args(StageKind::Two, Some(config), &s2, Some(s1.clone()), Some(10), false)).unwrap();
     assert_eq!(report.steps, 10);

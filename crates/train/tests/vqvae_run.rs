@@ -4,51 +4,22 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use data::generate::{DataConfig, generate};
-use data::{AxisSpec, CameraMount, CameraSpec, GridSpec};
 use model::backend::BackendKind;
 use serde_json::Value;
 use train::vqvae::{VqVaeArgs, run};
 
+mod common;
+
+use common::serial;
+
 /// A dataset with a 4 × 30 × 20 grid, made once per test binary.
 fn micro_dataset() -> PathBuf {
     static DIR: std::sync::OnceLock<(tempfile::TempDir, PathBuf)> = std::sync::OnceLock::new();
-    DIR.get_or_init(|| {
-        let mut config = DataConfig {
-            indoor_scenes: 3,
-            urban_scenes: 0,
-            episodes_per_scene: 2,
-            qa_per_episode: 0,
-            grid: GridSpec {
-                x: AxisSpec::new(-2.0, 4.0, 0.2),
-                y: AxisSpec::new(-2.0, 2.0, 0.2),
-                z: AxisSpec::new(0.0, 1.6, 0.4),
-            },
-            cameras: vec![CameraSpec::from_hfov(
-                "front",
-                16,
-                16,
-                1.5,
-                CameraMount { z: 0.5, ..Default::default() },
-            )],
-            ..DataConfig::default()
-        };
-        config.indoor.width = 6.0;
-        config.indoor.depth = 5.0;
-        let tmp = tempfile::tempdir().unwrap();
-        let dir = tmp.path().join("micro");
-        generate(&config, &dir, &|_| {}).unwrap();
-        (tmp, dir)
+    common::micro_dataset(&DIR, |c| {
+        c.indoor_scenes = 3;
+        c.episodes_per_scene = 2;
+        c.qa_per_episode = 0;
     })
-    .1
-    .clone()
-}
-
-/// burn's CPU generator is shared by the whole process: runs that must be reproducible take
-/// turns.
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 fn write_config(dir: &Path, dataset: &Path, extra: &str) -> PathBuf {

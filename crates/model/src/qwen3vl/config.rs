@@ -306,6 +306,34 @@ impl Qwen3VlConfig {
         (self.vision.num_position_embeddings as f64).sqrt().round() as usize
     }
 
+    /// The HF `config.json` form that `from_json` reads back to the same config.
+    pub fn to_json(&self) -> Value {
+        let (t, v) = (&self.text, &self.vision);
+        serde_json::json!({
+            "model_type": "qwen3_vl",
+            "image_token_id": self.image_token_id,
+            "video_token_id": self.video_token_id,
+            "vision_start_token_id": self.vision_start_token_id,
+            "vision_end_token_id": self.vision_end_token_id,
+            "tie_word_embeddings": self.tie_word_embeddings,
+            "text_config": {
+                "vocab_size": t.vocab_size, "hidden_size": t.hidden_size, "intermediate_size": t.intermediate_size,
+                "num_hidden_layers": t.num_hidden_layers, "num_attention_heads": t.num_attention_heads,
+                "num_key_value_heads": t.num_key_value_heads, "head_dim": t.head_dim, "rms_norm_eps": t.rms_norm_eps,
+                "attention_bias": t.attention_bias, "rope_theta": t.rope_theta,
+                "rope_scaling": {"mrope_section": t.mrope_section, "mrope_interleaved": t.mrope_interleaved}
+            },
+            "vision_config": {
+                "depth": v.depth, "hidden_size": v.hidden_size, "intermediate_size": v.intermediate_size,
+                "num_heads": v.num_heads, "in_channels": v.in_channels, "patch_size": v.patch_size,
+                "temporal_patch_size": v.temporal_patch_size, "spatial_merge_size": v.spatial_merge_size,
+                "out_hidden_size": v.out_hidden_size, "num_position_embeddings": v.num_position_embeddings,
+                "deepstack_visual_indexes": v.deepstack_visual_indexes,
+                "rope_parameters": {"rope_theta": v.rope_theta}
+            }
+        })
+    }
+
     /// `C · T · P · P`: the length of one row of `pixel_values`.
     pub fn patch_len(&self) -> usize {
         let v = &self.vision;

@@ -3,6 +3,7 @@
 //! action head, the QA path, and the planner session for inference. `model` documents the token
 //! order; `history` the sampling distribution.
 
+pub mod bundle;
 pub mod config;
 pub mod history;
 pub mod model;
@@ -10,6 +11,7 @@ pub mod planner;
 pub mod projector;
 pub mod sequence;
 
+pub use bundle::{Bundle, BundleConfig, applied_fully, load_bundle, save_bundle};
 pub use config::{ActionHeadConfig, HistoryConfig, ProjectorConfig, SpanNavConfig, SpatialMode};
 pub use model::{
     Forcing, FrameTokens, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, QaInput, QaOutput, SpanNav,

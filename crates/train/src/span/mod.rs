@@ -2,10 +2,12 @@
 //! navigation and QA records.
 
 pub mod batch;
+pub mod export;
 pub mod losses;
 pub mod samples;
 pub mod tokenizer;
 pub mod trainer;
 
+pub use export::export;
 pub use losses::StageKind;
 pub use trainer::{StageArgs, StageReport, run};

@@ -23,7 +23,7 @@ use model::qwen3vl::Qwen3VlConfig;
 use model::qwen3vl::load::{Checkpoint, load_weights};
 use model::qwen3vl::preprocess::{ImageProcessor, VisionPreprocess};
 use model::qwen3vl::tokenizer::Tokenizer;
-use model::span_nav::{Forcing, SpanNav};
+use model::span_nav::{Forcing, SpanNav, applied_fully};
 use occ_vqvae::pretrain::IouCounts;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
@@ -43,6 +43,8 @@ pub const MODEL_FILE: &str = "model.bpk";
 pub const TOKENIZER_FILE: &str = "tokenizer.json";
 pub const VLM_CONFIG_FILE: &str = "vlm.json";
 const OPTIMIZER_FILE: &str = "optimizer.bpk";
+/// The loss curves of the run (`train::plot`).
+pub const LOSS_PLOT: &str = "loss.png";
 
 /// What `train stage1` / `train stage2` was asked to do.
 #[derive(Debug, Clone)]
@@ -287,7 +289,7 @@ fn build(
             train_tokenizer(&corpus.texts(), &config.tokenizer, &tokenizer_path)?;
             let tokenizer = Tokenizer::from_file(&tokenizer_path)?;
             let vlm = fit_to_tokenizer(read_vlm_config(&config.vlm.config)?, &tokenizer, &tokenizer_path)?;
-            write_atomic(&vlm_path, serde_json::to_string_pretty(&vlm_json(&vlm))?.as_bytes())?;
+            write_atomic(&vlm_path, serde_json::to_string_pretty(&vlm.to_json())?.as_bytes())?;
         }
     }
     let tokenizer = Tokenizer::from_file(&tokenizer_path)?;
@@ -311,40 +313,14 @@ fn build(
         {
             let path = config.stage1.vqvae_from.join(crate::vqvae::trainer::WEIGHTS_FILE);
             let mut store = SafetensorsStore::from_file(&path);
-            spatial.occ.load_from(&mut store).map_err(|e| {
+            let result = spatial.occ.load_from(&mut store).map_err(|e| {
                 anyhow::anyhow!("{}: cannot load the VQ-VAE (ED initialisation): {e}", path.display())
             })?;
+            applied_fully(result, &path)
+                .context("ED initialisation: the VQ-VAE run does not fit `vqvae.model`")?;
         }
     }
     Ok((model.freeze(stage.run_config(config).freeze), tokenizer, vlm))
-}
-
-/// The HF `config.json` form of a VLM config (what `Qwen3VlConfig::load` reads).
-pub fn vlm_json(vlm: &Qwen3VlConfig) -> serde_json::Value {
-    let t = &vlm.text;
-    let v = &vlm.vision;
-    json!({
-        "model_type": "qwen3_vl",
-        "image_token_id": vlm.image_token_id,
-        "video_token_id": vlm.video_token_id,
-        "vision_start_token_id": vlm.vision_start_token_id,
-        "vision_end_token_id": vlm.vision_end_token_id,
-        "tie_word_embeddings": vlm.tie_word_embeddings,
-        "text_config": {
-            "vocab_size": t.vocab_size, "hidden_size": t.hidden_size, "intermediate_size": t.intermediate_size,
-            "num_hidden_layers": t.num_hidden_layers, "num_attention_heads": t.num_attention_heads,
-            "num_key_value_heads": t.num_key_value_heads, "head_dim": t.head_dim, "rms_norm_eps": t.rms_norm_eps,
-            "attention_bias": t.attention_bias, "rope_theta": t.rope_theta,
-            "rope_scaling": {"mrope_section": t.mrope_section, "mrope_interleaved": t.mrope_interleaved}
-        },
-        "vision_config": {
-            "depth": v.depth, "hidden_size": v.hidden_size, "intermediate_size": v.intermediate_size,
-            "num_heads": v.num_heads, "in_channels": v.in_channels, "patch_size": v.patch_size,
-            "temporal_patch_size": v.temporal_patch_size, "spatial_merge_size": v.spatial_merge_size,
-            "out_hidden_size": v.out_hidden_size, "num_position_embeddings": v.num_position_embeddings,
-            "deepstack_visual_indexes": v.deepstack_visual_indexes, "rope_theta": v.rope_theta
-        }
-    })
 }
 
 /// Running means of the loss terms over a logging window.
@@ -383,7 +359,10 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
     let tasks = corpus.weighted_tasks(&sc.mix)?;
 
     let inference = args.backend.device()?;
-    let device = inference.clone().autodiff();
+    let device = match sc.gradient_checkpointing {
+        true => inference.clone().autodiff().gradient_checkpointing(),
+        false => inference.clone().autodiff(),
+    };
     let (mut model, tokenizer, vlm) = build(&setup, stage, &corpus, &device)?;
     let processor = image_processor(&vlm);
     let mut optimizer: ModuleOptimizer =
@@ -526,6 +505,11 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
     record.insert("qa".into(), json!(report.val_qa));
     metrics.append(&record.into())?;
     setup.run.write_report(&report)?;
+    let series = crate::plot::train_series(
+        &setup.run.root().join(crate::run_dir::METRICS_FILE),
+        &["loss", "occ", "latent", "act", "qa", "vq"],
+    )?;
+    crate::plot::loss_curves(&series, &setup.run.root().join(LOSS_PLOT))?;
     Ok(report)
 }
 

@@ -422,5 +422,10 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
         codebook_usage: evaluation.codebook_usage(),
     };
     run.write_report(&report)?;
+    let series = crate::plot::train_series(
+        &run.root().join(crate::run_dir::METRICS_FILE),
+        &["loss", "bce", "lovasz", "vq"],
+    )?;
+    crate::plot::loss_curves(&series, &run.root().join(crate::span::trainer::LOSS_PLOT))?;
     Ok(report)
 }

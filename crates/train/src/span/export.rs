@@ -1,0 +1,43 @@
+//! `train export --from RUN --out DIR`: a stage run's final weights as the deployable bundle of
+//! `model::span_nav::bundle` (HF names for the VLM, the VQ-VAE decoder, the tokenizer), which
+//! `crates/model` loads without this crate.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use burn::prelude::*;
+use data::config::load_toml;
+use model::qwen3vl::Qwen3VlConfig;
+use model::span_nav::{SpanNav, save_bundle};
+
+use super::trainer::{MODEL_FILE, TOKENIZER_FILE, VLM_CONFIG_FILE};
+use crate::config::TrainConfig;
+use crate::run_dir::CONFIG_FILE;
+
+/// Writes the bundle of run `from` to `out` (a new directory; written to `out.partial` and
+/// renamed, so a failed export leaves nothing behind).
+pub fn export(from: &Path, out: &Path) -> Result<()> {
+    for file in [CONFIG_FILE, MODEL_FILE, TOKENIZER_FILE, VLM_CONFIG_FILE] {
+        if !from.join(file).is_file() {
+            bail!("{}: no {file}; is it a finished `train stage1` or `train stage2` run?", from.display());
+        }
+    }
+    if out.exists() {
+        bail!("{}: already exists; export into a new directory", out.display());
+    }
+    let config: TrainConfig = load_toml(&from.join(CONFIG_FILE))?;
+    let vlm = Qwen3VlConfig::load(&from.join(VLM_CONFIG_FILE))?;
+    let device = Device::flex();
+    let weights = from.join(MODEL_FILE);
+    let model = SpanNav::new(&config.span_nav, &vlm, &config.vqvae.model, &device)
+        .try_load_file(&weights)
+        .with_context(|| format!("{}: cannot load the model", weights.display()))?;
+    let name = out.file_name().and_then(|n| n.to_str()).context("--out needs a directory name")?;
+    let partial = out.with_file_name(format!("{name}.partial"));
+    if partial.exists() {
+        std::fs::remove_dir_all(&partial).with_context(|| format!("{}: cannot remove", partial.display()))?;
+    }
+    save_bundle(&model, &config.vqvae.model, &from.join(TOKENIZER_FILE), &partial)?;
+    std::fs::rename(&partial, out)
+        .with_context(|| format!("{}: cannot rename to {}", partial.display(), out.display()))
+}
