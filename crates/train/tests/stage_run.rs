@@ -138,6 +138,13 @@ fn both_stages_keep_the_contract_and_every_loss_falls() {
             assert!((wa[k] - wb[k]).abs() < 1e-5, "{a:?} vs {b:?}");
         }
     }
+    // Raw camera frames through the bundle's processor, as a robot would send them.
+    let camera = image::RgbImage::from_fn(16, 16, |x, y| image::Rgb([(x * 16) as u8, (y * 16) as u8, 128]));
+    let mut session = model::span_nav::PlannerSession::new(&loaded.model, vec![1, 2], vec![3], 0);
+    for _ in 0..3 {
+        let plan = session.step_images(std::slice::from_ref(&camera), &loaded.processor).unwrap();
+        assert_eq!(plan.occupancy_logits.unwrap().dims(), [4, 30, 20]);
+    }
     assert!(train::span::export(&s1, &bundle).is_err(), "an existing bundle is not overwritten");
     let s2 = tmp.path().join("s2");
     let report = run(&args(StageKind::Two, Some(config), &s2, Some(s1.clone()), Some(10), false)).unwrap();

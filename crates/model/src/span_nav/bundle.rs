@@ -21,7 +21,7 @@ use super::config::SpanNavConfig;
 use super::model::{SpanNav, SpatialModules};
 use super::projector::ActionHead;
 use crate::qwen3vl::load::{Checkpoint, load_weights};
-use crate::qwen3vl::{LoadError, Qwen3VlConfig, Tokenizer, save_weights};
+use crate::qwen3vl::{ImageProcessor, LoadError, Qwen3VlConfig, Tokenizer, VisionPreprocess, save_weights};
 
 pub const VLM_CONFIG: &str = "config.json";
 pub const VLM_WEIGHTS: &str = "model.safetensors";
@@ -50,7 +50,29 @@ struct Heads {
 pub struct Bundle {
     pub model: SpanNav,
     pub tokenizer: Tokenizer,
+    /// Camera frames → model input, exactly as in training.
+    pub processor: ImageProcessor,
     pub config: BundleConfig,
+}
+
+/// The image processor SPAN-Nav trains and plans with: Qwen3-VL's normalisation (mean = std =
+/// 0.5, rescale 1/255, bicubic smart resize), with a minimum of one merge window so that frames
+/// already a multiple of `patch × merge` keep their size.
+pub fn image_processor(vlm: &Qwen3VlConfig) -> ImageProcessor {
+    let v = &vlm.vision;
+    let factor = (v.patch_size * v.spatial_merge_size) as u64;
+    ImageProcessor {
+        config: VisionPreprocess {
+            min_pixels: factor * factor,
+            max_pixels: 16_777_216,
+            patch_size: v.patch_size,
+            temporal_patch_size: v.temporal_patch_size,
+            merge_size: v.spatial_merge_size,
+            rescale_factor: 1.0 / 255.0,
+            image_mean: [0.5; 3],
+            image_std: [0.5; 3],
+        },
+    }
 }
 
 fn heads(model: &SpanNav) -> Heads {
@@ -110,7 +132,8 @@ pub fn load_bundle(dir: &Path, device: &Device) -> Result<Bundle, LoadError> {
     model.time_embed = loaded.time_embed;
     model.action_head = loaded.action_head;
     let tokenizer = Tokenizer::from_file(&dir.join(TOKENIZER))?;
-    Ok(Bundle { model, tokenizer, config })
+    let processor = image_processor(&model.vlm.config);
+    Ok(Bundle { model, tokenizer, processor, config })
 }
 
 /// Fails unless every tensor of the module was loaded and every stored tensor was used, listing

@@ -11,7 +11,7 @@ pub mod planner;
 pub mod projector;
 pub mod sequence;
 
-pub use bundle::{Bundle, BundleConfig, applied_fully, load_bundle, save_bundle};
+pub use bundle::{Bundle, BundleConfig, applied_fully, image_processor, load_bundle, save_bundle};
 pub use config::{ActionHeadConfig, HistoryConfig, ProjectorConfig, SpanNavConfig, SpatialMode};
 pub use model::{
     Forcing, FrameTokens, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, QaInput, QaOutput, SpanNav,

@@ -12,7 +12,9 @@ use data::rng::Rng;
 
 use super::history::sample_history;
 use super::model::{Forcing, FrameTokens, MarkedFrame, NavInput, SpanNav};
-use crate::qwen3vl::{InputError, Visual};
+use image::RgbImage;
+
+use crate::qwen3vl::{ImageProcessor, InputError, Visual};
 
 /// One step's plan.
 #[derive(Debug, Clone)]
@@ -44,6 +46,17 @@ impl<'m> PlannerSession<'m> {
     /// Steps taken so far.
     pub fn steps(&self) -> usize {
         self.history.len() + usize::from(self.last.is_some())
+    }
+
+    /// Plans from this step's camera frames (one per camera, in camera order), preprocessed by
+    /// `processor` (`span_nav::image_processor`, as in training).
+    pub fn step_images(
+        &mut self,
+        frames: &[RgbImage],
+        processor: &ImageProcessor,
+    ) -> Result<Plan, InputError> {
+        let views = processor.preprocess(frames)?.to_visual(&self.model.device());
+        self.step(&views)
     }
 
     /// Plans from this step's views: `views` holds one preprocessed image per camera, in camera

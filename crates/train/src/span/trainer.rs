@@ -21,7 +21,6 @@ use data::dataset::Dataset;
 use model::backend::BackendKind;
 use model::qwen3vl::Qwen3VlConfig;
 use model::qwen3vl::load::{Checkpoint, load_weights};
-use model::qwen3vl::preprocess::{ImageProcessor, VisionPreprocess};
 use model::qwen3vl::tokenizer::Tokenizer;
 use model::span_nav::{Forcing, SpanNav, applied_fully};
 use occ_vqvae::pretrain::IouCounts;
@@ -101,25 +100,6 @@ impl StageKind {
             StageKind::One => Forcing::Teacher,
             StageKind::Two => Forcing::Student,
         }
-    }
-}
-
-/// The image processor for a VLM: Qwen3-VL's normalisation (mean = std = 0.5), images kept at
-/// their size when it is already a multiple of `patch × merge` (no minimum upscaling).
-pub fn image_processor(vlm: &Qwen3VlConfig) -> ImageProcessor {
-    let v = &vlm.vision;
-    let factor = (v.patch_size * v.spatial_merge_size) as u64;
-    ImageProcessor {
-        config: VisionPreprocess {
-            min_pixels: factor * factor,
-            max_pixels: 16_777_216,
-            patch_size: v.patch_size,
-            temporal_patch_size: v.temporal_patch_size,
-            merge_size: v.spatial_merge_size,
-            rescale_factor: 1.0 / 255.0,
-            image_mean: [0.5; 3],
-            image_std: [0.5; 3],
-        },
     }
 }
 
@@ -364,7 +344,7 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         false => inference.clone().autodiff(),
     };
     let (mut model, tokenizer, vlm) = build(&setup, stage, &corpus, &device)?;
-    let processor = image_processor(&vlm);
+    let processor = model::span_nav::image_processor(&vlm);
     let mut optimizer: ModuleOptimizer =
         AdamWConfig::new().with_weight_decay(sc.optim.weight_decay as f32).init();
     let mut start = 0;
