@@ -51,3 +51,22 @@ fn a_malformed_line_is_named() {
         eval().args(["metrics", "--episodes"]).arg(&episodes).arg("--out").arg(&out).output().unwrap();
     assert!(String::from_utf8_lossy(&output.stderr).contains("line 2"));
 }
+
+#[test]
+fn metrics_equal_the_independent_reference_script() {
+    // `scripts/nav_metrics_reference.py` writes the episodes and its own metrics.
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/fixtures/nav-metrics.json");
+    let fixture: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let expected = fixture["expected"].as_array().unwrap();
+    let mut successes = 0.0;
+    for (episode, want) in fixture["episodes"].as_array().unwrap().iter().zip(expected) {
+        let record: eval::episodes::EpisodeRecord = serde_json::from_value(episode.clone()).unwrap();
+        let got = serde_json::to_value(record.metrics()).unwrap();
+        for (key, value) in want.as_object().unwrap() {
+            let (g, w) = (got[key].as_f64().unwrap(), value.as_f64().unwrap());
+            assert!((g - w).abs() <= 1e-9 * w.abs().max(1.0), "{} {key}: {g} vs {w}", record.episode_id);
+        }
+        successes += want["sr"].as_f64().unwrap();
+    }
+    assert!(successes > 0.0 && successes < expected.len() as f64, "the fixture has successes and failures");
+}
