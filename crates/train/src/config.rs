@@ -219,6 +219,14 @@ fn require_counts(counts: &[(&str, u64)]) -> Result<(), Invalid> {
     }
 }
 
+/// Fails with the first key whose weight is not a finite number ≥ 0.
+fn require_weights(weights: &[(&str, f64)]) -> Result<(), Invalid> {
+    match weights.iter().find(|&&(_, w)| !(w.is_finite() && w >= 0.0)) {
+        Some(&(key, w)) => Err(Invalid::new(key, format!("expected a weight ≥ 0, got {w}"))),
+        None => Ok(()),
+    }
+}
+
 impl Validate for VqVaeRun {
     fn validate(&self) -> Result<(), Invalid> {
         require_counts(&[
@@ -246,26 +254,18 @@ impl Validate for StageRun {
         ])?;
         let mix =
             [("mix.pointgoal", self.mix.pointgoal), ("mix.vln", self.mix.vln), ("mix.urban", self.mix.urban)];
-        for (key, w) in mix {
-            if !(w.is_finite() && w >= 0.0) {
-                return Err(Invalid::new(key, format!("expected a weight ≥ 0, got {w}")));
-            }
-        }
+        require_weights(&mix)?;
         if mix.iter().all(|&(_, w)| w == 0.0) {
             return Err(Invalid::new("mix", "at least one task needs a weight > 0"));
         }
         let l = &self.loss;
-        for (key, w) in [
+        require_weights(&[
             ("loss.occ", l.occ),
             ("loss.latent", l.latent),
             ("loss.act", l.act),
             ("loss.qa", l.qa),
             ("loss.vq", l.vq),
-        ] {
-            if !(w.is_finite() && w >= 0.0) {
-                return Err(Invalid::new(key, format!("expected a weight ≥ 0, got {w}")));
-            }
-        }
+        ])?;
         data::config::require_positive("head_lr", self.head_lr)?;
         self.optim.validate().map_err(|e| e.within("optim"))
     }

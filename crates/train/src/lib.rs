@@ -9,5 +9,6 @@ pub mod optim;
 pub mod plot;
 pub mod progress;
 pub mod run_dir;
+pub mod setup;
 pub mod span;
 pub mod vqvae;

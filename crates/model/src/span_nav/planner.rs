@@ -14,6 +14,7 @@ use super::history::sample_history;
 use super::model::{Forcing, FrameTokens, MarkedFrame, NavInput, SpanNav};
 use image::RgbImage;
 
+use crate::qwen3vl::layers::to_host;
 use crate::qwen3vl::{ImageProcessor, InputError, Visual};
 
 /// One step's plan.
@@ -89,12 +90,7 @@ impl<'m> PlannerSession<'m> {
         let out = self.model.forward(&[input], None, Forcing::Student)?;
         self.last = Some(current);
         let m = self.model.config.waypoints;
-        let values = out
-            .trajectory
-            .into_data()
-            .convert::<f32>()
-            .try_to_vec::<f32>()
-            .map_err(|e| InputError::new(format!("trajectory values: {e:?}")))?;
+        let values = to_host(out.trajectory);
         Ok(Plan {
             trajectory: (0..m).map(|k| [values[3 * k], values[3 * k + 1], values[3 * k + 2]]).collect(),
             occupancy_logits: out.occupancy_logits.map(|l| l.squeeze_dim::<3>(0)),

@@ -28,7 +28,7 @@ pub struct Losses {
 }
 
 /// Rows `rows` of a `[B, …]` tensor.
-fn rows<const D: usize>(t: Tensor<D>, rows: &[usize]) -> Tensor<D> {
+pub fn rows<const D: usize>(t: Tensor<D>, rows: &[usize]) -> Tensor<D> {
     let device = t.device();
     let idx: Vec<i64> = rows.iter().map(|&r| r as i64).collect();
     t.select(0, Tensor::<1, Int>::from_data(TensorData::new(idx, [rows.len()]), &device))

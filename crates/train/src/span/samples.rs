@@ -10,7 +10,7 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use data::dataset::{Dataset, EpisodeRecord, QaRecord, TaskKind};
 use data::rng::Rng;
 use model::span_nav::HistoryConfig;
@@ -175,35 +175,4 @@ pub fn qa_prompt(question: &str, answer: &str) -> (String, String, String) {
         "<|im_end|>\n<|im_start|>assistant\n".to_owned(),
         format!("{answer}<|im_end|>"),
     )
-}
-
-/// Checks that the dataset's grid and trajectory length fit the model.
-pub fn check_dataset(
-    dataset: &Dataset,
-    height_slices: usize,
-    grid: [usize; 2],
-    waypoints: usize,
-) -> Result<()> {
-    let [z, x, y] = dataset.manifest().grid.shape_zxy();
-    if (z, [x, y]) != (height_slices, grid) {
-        bail!(
-            "dataset {} has a {z} × {x} × {y} grid, but the VQ-VAE (`vqvae.model`) is built for {height_slices} × {} × {}",
-            dataset.root().display(),
-            grid[0],
-            grid[1]
-        );
-    }
-    let m = dataset.manifest().trajectory_waypoints;
-    if m != waypoints {
-        bail!(
-            "dataset {} has {m} waypoints per trajectory, but `span_nav.waypoints` = {waypoints}",
-            dataset.root().display()
-        );
-    }
-    Ok(())
-}
-
-/// The dataset, opened with the config's path in the error.
-pub fn open_dataset(path: &std::path::Path, config_path: &std::path::Path) -> Result<Dataset> {
-    Dataset::open(path).with_context(|| format!("{}: key `dataset`", config_path.display()))
 }

@@ -16,7 +16,6 @@ use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamWConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
-use data::config::load_toml;
 use data::dataset::Dataset;
 use model::backend::BackendKind;
 use model::qwen3vl::Qwen3VlConfig;
@@ -29,13 +28,14 @@ use serde_json::json;
 
 use super::batch::Inputs;
 use super::losses::{StageKind, occupancy_loss, qa_loss, stage_loss};
-use super::samples::{Corpus, batch_rng, check_dataset, open_dataset};
+use super::samples::{Corpus, batch_rng};
 use super::tokenizer::train_tokenizer;
 use crate::checkpoint::TrainState;
 use crate::clip::clip_global_norm;
 use crate::config::{StageRun, TrainConfig};
 use crate::progress::step_bar;
-use crate::run_dir::{CONFIG_FILE, RunDir, write_atomic};
+use crate::run_dir::{CONFIG_FILE, write_atomic};
+use crate::setup::{Setup, check_grid, open_dataset, setup};
 
 /// The final weights of a stage, in its run directory.
 pub const MODEL_FILE: &str = "model.bpk";
@@ -103,11 +103,6 @@ impl StageKind {
     }
 }
 
-/// Reads a VLM config file: an HF `config.json`.
-fn read_vlm_config(path: &Path) -> Result<Qwen3VlConfig> {
-    Ok(Qwen3VlConfig::load(path)?)
-}
-
 /// The random VLM's config with the tokenizer's vocabulary and special-token ids.
 fn fit_to_tokenizer(mut vlm: Qwen3VlConfig, tokenizer: &Tokenizer, path: &Path) -> Result<Qwen3VlConfig> {
     let id = |name: &str| {
@@ -168,84 +163,73 @@ fn split_heads(model: &SpanNav, mut grads: GradientsParams) -> (GradientsParams,
     (grads, heads)
 }
 
-/// Everything a stage needs once set up.
-struct Setup {
-    config: TrainConfig,
-    run: RunDir,
-    resume_from: Option<PathBuf>,
-    /// Where the initial weights come from for a new stage-2 run.
-    from: Option<PathBuf>,
+/// Stage 2's `--from`, checked to be a finished stage-1 run.
+fn stage1_run(args: &StageArgs) -> Result<Option<PathBuf>> {
+    if args.stage == StageKind::One || args.resume {
+        return Ok(None);
+    }
+    let from = args.from.clone().context("stage 2 needs --from, a stage-1 run directory")?;
+    for file in [MODEL_FILE, TOKENIZER_FILE, VLM_CONFIG_FILE] {
+        if !from.join(file).is_file() {
+            bail!("{}: no {file}; is it a finished `train stage1` run?", from.display());
+        }
+    }
+    Ok(Some(from))
 }
 
-fn setup(args: &StageArgs) -> Result<Setup> {
-    if args.resume {
-        let run = RunDir::open(&args.out)?;
-        let used: TrainConfig = load_toml(&run.config_path())?;
-        if let Some(given) = &args.config {
-            let config: TrainConfig = load_toml(given)?;
-            if config != used {
+/// The dataset and the stage's training and validation rows.
+struct StageData {
+    dataset: Dataset,
+    train: Corpus,
+    val: Corpus,
+}
+
+/// Everything a stage checks on user input before its run directory exists; the data it loads
+/// on the way.
+fn check_stage(
+    config: &TrainConfig,
+    config_path: &Path,
+    args: &StageArgs,
+    from: Option<&Path>,
+) -> Result<StageData> {
+    let dataset = open_dataset(config, config_path)?;
+    check_grid(config, config_path, &dataset)?;
+    let waypoints = dataset.manifest().trajectory_waypoints;
+    if waypoints != config.span_nav.waypoints {
+        bail!(
+            "{}: key `span_nav.waypoints` = {}, but dataset {} has {waypoints} waypoints per trajectory",
+            config_path.display(),
+            config.span_nav.waypoints,
+            dataset.root().display()
+        );
+    }
+    let sc = args.stage.run_config(config);
+    let train = Corpus::load(&dataset, "train", args.stage == StageKind::One, &sc.no_occupancy_tasks)?;
+    let val = Corpus::load(&dataset, "val", false, &sc.no_occupancy_tasks)?;
+    if !args.resume {
+        if args.stage == StageKind::One && config.stage1.ed_init && config.span_nav.occupancy {
+            let weights = config.stage1.vqvae_from.join(crate::vqvae::trainer::WEIGHTS_FILE);
+            if !weights.is_file() {
                 bail!(
-                    "{}: differs from {}, the config the run started with",
-                    given.display(),
-                    run.config_path().display()
+                    "{}: key `stage1.vqvae_from`: {} does not exist; run `train vqvae` first or set \
+                     `stage1.ed_init = false`",
+                    config_path.display(),
+                    weights.display()
                 );
             }
         }
-        let keep = args.stage.run_config(&used).keep_checkpoints;
-        let (_, checkpoint) = run.checkpoints(keep).latest_or_error()?;
-        return Ok(Setup { config: used, run, resume_from: Some(checkpoint), from: None });
-    }
-    let config_path = args.config.clone().context("--config is required to start a run")?;
-    let config: TrainConfig = load_toml(&config_path)?;
-    let from = match args.stage {
-        StageKind::One => None,
-        StageKind::Two => {
-            let from = args.from.clone().context("stage 2 needs --from, a stage-1 run directory")?;
-            for file in [MODEL_FILE, TOKENIZER_FILE, VLM_CONFIG_FILE] {
-                if !from.join(file).is_file() {
-                    bail!("{}: no {file}; is it a finished `train stage1` run?", from.display());
-                }
-            }
-            Some(from)
-        }
-    };
-    // Everything that can fail on user input is checked before the run directory exists.
-    let dataset = open_dataset(&config.dataset, &config_path)?;
-    let vq = &config.vqvae.model;
-    check_dataset(&dataset, vq.height_slices, vq.grid, config.span_nav.waypoints)
-        .with_context(|| format!("{}", config_path.display()))?;
-    let sc = args.stage.run_config(&config);
-    for split in ["train", "val"] {
-        Corpus::load(
-            &dataset,
-            split,
-            split == "train" && args.stage == StageKind::One,
-            &sc.no_occupancy_tasks,
-        )?;
-    }
-    if args.stage == StageKind::One && config.stage1.ed_init && config.span_nav.occupancy {
-        let weights = config.stage1.vqvae_from.join(crate::vqvae::trainer::WEIGHTS_FILE);
-        if !weights.is_file() {
-            bail!(
-                "{}: key `stage1.vqvae_from`: {} does not exist; run `train vqvae` first or set \
-                 `stage1.ed_init = false`",
-                config_path.display(),
-                weights.display()
-            );
+        if config.vlm.weights.is_none() && from.is_none() {
+            Qwen3VlConfig::load(&config.vlm.config)
+                .with_context(|| format!("{}: key `vlm.config`", config_path.display()))?;
         }
     }
-    if config.vlm.weights.is_none() && from.is_none() {
-        read_vlm_config(&config.vlm.config)
-            .with_context(|| format!("{}: key `vlm.config`", config_path.display()))?;
-    }
-    let run = RunDir::create(&args.out)?;
-    run.write_config(&toml::to_string(&config)?)?;
-    Ok(Setup { config, run, resume_from: None, from })
+    Ok(StageData { dataset, train, val })
 }
 
 /// Builds the model, tokenizer and VLM config of a new or resumed run (weights loaded).
 fn build(
     setup: &Setup,
+    from: Option<&Path>,
     stage: StageKind,
     corpus: &Corpus,
     device: &Device,
@@ -256,7 +240,7 @@ fn build(
     let vlm_path = root.join(VLM_CONFIG_FILE);
     let mut hf_weights = None;
     if setup.resume_from.is_none() {
-        if let Some(from) = &setup.from {
+        if let Some(from) = from {
             std::fs::copy(from.join(TOKENIZER_FILE), &tokenizer_path).context("copying the tokenizer")?;
             std::fs::copy(from.join(VLM_CONFIG_FILE), &vlm_path).context("copying the VLM config")?;
         } else if let Some(dir) = &config.vlm.weights {
@@ -268,12 +252,13 @@ fn build(
         } else {
             train_tokenizer(&corpus.texts(), &config.tokenizer, &tokenizer_path)?;
             let tokenizer = Tokenizer::from_file(&tokenizer_path)?;
-            let vlm = fit_to_tokenizer(read_vlm_config(&config.vlm.config)?, &tokenizer, &tokenizer_path)?;
+            let vlm =
+                fit_to_tokenizer(Qwen3VlConfig::load(&config.vlm.config)?, &tokenizer, &tokenizer_path)?;
             write_atomic(&vlm_path, serde_json::to_string_pretty(&vlm.to_json())?.as_bytes())?;
         }
     }
     let tokenizer = Tokenizer::from_file(&tokenizer_path)?;
-    let vlm = read_vlm_config(&vlm_path)?;
+    let vlm = Qwen3VlConfig::load(&vlm_path)?;
     device.seed(config.seed);
     let mut model = SpanNav::new(&config.span_nav, &vlm, &config.vqvae.model, device).materialize();
     let load = |model: SpanNav, path: &Path| -> Result<SpanNav> {
@@ -281,15 +266,16 @@ fn build(
     };
     if let Some(checkpoint) = &setup.resume_from {
         model = load(model, &checkpoint.join(MODEL_FILE))?;
-    } else if let Some(from) = &setup.from {
+    } else if let Some(from) = from {
         model = load(model, &from.join(MODEL_FILE))?;
     } else {
         if let Some(dir) = hf_weights {
             let checkpoint = Checkpoint::open(&dir)?;
             model.vlm = load_weights(model.vlm, &checkpoint)?;
         }
-        if let (true, Some(spatial)) =
-            (stage == StageKind::One && config.stage1.ed_init, model.spatial.as_mut())
+        if stage == StageKind::One
+            && config.stage1.ed_init
+            && let Some(spatial) = model.spatial.as_mut()
         {
             let path = config.stage1.vqvae_from.join(crate::vqvae::trainer::WEIGHTS_FILE);
             let mut store = SafetensorsStore::from_file(&path);
@@ -328,14 +314,17 @@ impl Window {
 
 /// Runs a stage; returns what it wrote to `report.json`.
 pub fn run(args: &StageArgs) -> Result<StageReport> {
-    let setup = setup(args)?;
-    let config = setup.config.clone();
     let stage = args.stage;
+    let from = stage1_run(args)?;
+    let mut data = None;
+    let keep = |c: &TrainConfig| stage.run_config(c).keep_checkpoints;
+    let setup = setup(args.config.as_deref(), &args.out, args.resume, keep, |config, path| {
+        data = Some(check_stage(config, path, args, from.as_deref())?);
+        Ok(())
+    })?;
+    let StageData { dataset, train: corpus, val } = data.expect("loaded by the check");
+    let config = setup.config.clone();
     let sc = stage.run_config(&config).clone();
-    let dataset = Dataset::open(&config.dataset)?;
-    let annotated_only = stage == StageKind::One;
-    let corpus = Corpus::load(&dataset, "train", annotated_only, &sc.no_occupancy_tasks)?;
-    let val = Corpus::load(&dataset, "val", false, &sc.no_occupancy_tasks)?;
     let tasks = corpus.weighted_tasks(&sc.mix)?;
 
     let inference = args.backend.device()?;
@@ -343,7 +332,7 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         true => inference.clone().autodiff().gradient_checkpointing(),
         false => inference.clone().autodiff(),
     };
-    let (mut model, tokenizer, vlm) = build(&setup, stage, &corpus, &device)?;
+    let (mut model, tokenizer, vlm) = build(&setup, from.as_deref(), stage, &corpus, &device)?;
     let processor = model::span_nav::image_processor(&vlm);
     let mut optimizer: ModuleOptimizer =
         AdamWConfig::new().with_weight_decay(sc.optim.weight_decay as f32).init();
@@ -471,10 +460,10 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         samples_per_second: total_rows as f64 / train_seconds.max(1e-9),
         first_losses: first.unwrap_or_default(),
         last_losses: last,
-        val_act: evaluation.0,
-        val_occ: evaluation.1,
-        val_iou: evaluation.2,
-        val_qa: evaluation.3,
+        val_act: evaluation.act,
+        val_occ: evaluation.occ,
+        val_iou: evaluation.iou,
+        val_qa: evaluation.qa,
     };
     let mut record = serde_json::Map::new();
     record.insert("kind".into(), json!("val"));
@@ -494,13 +483,21 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
 }
 
 /// `(L_act, L_occ, occupied IoU, L_qa)` on `val_rows` validation rows, planned as at inference.
+/// Validation means: `L_act`, `L_occ` and occupied IoU of the annotated rows, `L_qa`.
+struct Validation {
+    act: f64,
+    occ: f64,
+    iou: f64,
+    qa: Option<f64>,
+}
+
 fn validate(
     model: &SpanNav,
     inputs: &Inputs,
     config: &TrainConfig,
     sc: &StageRun,
     device: &Device,
-) -> Result<(f64, f64, f64, Option<f64>)> {
+) -> Result<Validation> {
     let tasks = inputs
         .corpus
         .weighted_tasks(&sc.mix)
@@ -518,9 +515,7 @@ fn validate(
         act += f64::from(super::losses::action_loss(&out.trajectory, &nav.trajectories).into_scalar::<f32>());
         if let (Some(logits), Some(o)) = (&out.occupancy_logits, &nav.occupancy) {
             occ += f64::from(occupancy_loss(logits, Some(o)).into_scalar::<f32>());
-            let idx: Vec<i64> = o.rows.iter().map(|&r| r as i64).collect();
-            let rows = Tensor::<1, Int>::from_data(TensorData::new(idx, [o.rows.len()]), device);
-            iou.add(logits.clone().select(0, rows), o.grids.clone());
+            iou.add(super::losses::rows(logits.clone(), &o.rows), o.grids.clone());
             occ_batches += 1;
         }
         batches += 1;
@@ -539,5 +534,10 @@ fn validate(
     } else {
         None
     };
-    Ok((act / batches.max(1) as f64, occ / occ_batches.max(1) as f64, iou.iou(), qa))
+    Ok(Validation {
+        act: act / batches.max(1) as f64,
+        occ: occ / occ_batches.max(1) as f64,
+        iou: iou.iou(),
+        qa,
+    })
 }

@@ -3,14 +3,13 @@
 //! epoch, atomic checkpoints and an exact `--resume`.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
 use burn::prelude::*;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
-use data::config::load_toml;
 use data::dataset::Dataset;
 use model::backend::BackendKind;
 use occ_vqvae::model::OccVqVae;
@@ -24,6 +23,7 @@ use crate::clip::clip_global_norm;
 use crate::config::TrainConfig;
 use crate::progress::step_bar;
 use crate::run_dir::{MetricsLog, RunDir};
+use crate::setup::{Setup, check_grid, open_dataset, setup};
 
 /// The final weights in the run directory, for the stages that start from the VQ-VAE.
 pub const WEIGHTS_FILE: &str = "model.safetensors";
@@ -73,59 +73,6 @@ pub struct VqVaeReport {
     pub val_miou_quantized: f64,
     pub codebook_perplexity: f64,
     pub codebook_usage: f64,
-}
-
-/// The run's config, directory and starting point.
-struct Setup {
-    config: TrainConfig,
-    config_path: PathBuf,
-    run: RunDir,
-    resume_from: Option<PathBuf>,
-}
-
-fn setup(args: &VqVaeArgs, dataset_check: impl FnOnce(&TrainConfig, &Path) -> Result<()>) -> Result<Setup> {
-    if args.resume {
-        let run = RunDir::open(&args.out)?;
-        let config_path = run.config_path();
-        let used: TrainConfig = load_toml(&config_path)?;
-        if let Some(given) = &args.config {
-            let config: TrainConfig = load_toml(given)?;
-            if config != used {
-                bail!(
-                    "{}: differs from {}, the config the run started with; resume without --config or with that file",
-                    given.display(),
-                    config_path.display()
-                );
-            }
-        }
-        dataset_check(&used, &config_path)?;
-        let (_, checkpoint) = run.checkpoints(used.vqvae.keep_checkpoints).latest_or_error()?;
-        Ok(Setup { config: used, config_path, run, resume_from: Some(checkpoint) })
-    } else {
-        let config_path = args.config.clone().context("--config is required to start a run")?;
-        let config: TrainConfig = load_toml(&config_path)?;
-        dataset_check(&config, &config_path)?;
-        let run = RunDir::create(&args.out)?;
-        run.write_config(&toml::to_string(&config)?)?;
-        Ok(Setup { config, config_path, run, resume_from: None })
-    }
-}
-
-/// The dataset must have the grid the model is built for.
-fn check_grid(config: &TrainConfig, config_path: &Path, dataset: &Dataset) -> Result<()> {
-    let [z, x, y] = dataset.manifest().grid.shape_zxy();
-    let model = &config.vqvae.model;
-    if model.height_slices != z || model.grid != [x, y] {
-        bail!(
-            "{}: key `vqvae.model`: height_slices = {} and grid = {:?}, but dataset {} has {z} height slices \
-             and a [{x}, {y}] grid",
-            config_path.display(),
-            model.height_slices,
-            model.grid,
-            dataset.root().display()
-        );
-    }
-    Ok(())
 }
 
 /// Validation of `model` over `samples` in batches of `batch_size`.
@@ -225,13 +172,14 @@ fn save_checkpoint(run: &RunDir, keep: usize, contents: CheckpointContents) -> R
 /// Runs `train vqvae`; returns what it wrote to `report.json`.
 pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
     let mut opened: Option<Dataset> = None;
-    let Setup { config, config_path, run, resume_from } = setup(args, |config, path| {
-        let dataset =
-            Dataset::open(&config.dataset).with_context(|| format!("{}: key `dataset`", path.display()))?;
-        check_grid(config, path, &dataset)?;
-        opened = Some(dataset);
-        Ok(())
-    })?;
+    let keep = |c: &TrainConfig| c.vqvae.keep_checkpoints;
+    let Setup { config, config_path, run, resume_from } =
+        setup(args.config.as_deref(), &args.out, args.resume, keep, |config, path| {
+            let dataset = open_dataset(config, path)?;
+            check_grid(config, path, &dataset)?;
+            opened = Some(dataset);
+            Ok(())
+        })?;
     let dataset = opened.expect("opened by the check");
     let vq = &config.vqvae;
     let splits: BTreeMap<String, Vec<u64>> = occupancy_by_split(&dataset)?;
