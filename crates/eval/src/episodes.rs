@@ -6,14 +6,14 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::metrics::{Episode, EpisodeMetrics, Point};
 
 /// VLN-CE's success distance.
 pub const DEFAULT_SUCCESS_DISTANCE: f64 = 3.0;
 
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeRecord {
     pub episode_id: String,
     pub reference_path: Vec<Point>,
@@ -39,7 +39,8 @@ pub enum EpisodesError {
 }
 
 impl EpisodeRecord {
-    fn problem(&self) -> Option<String> {
+    /// What is wrong with the record, if anything.
+    pub fn problem(&self) -> Option<String> {
         if self.reference_path.is_empty() {
             return Some("`reference_path` needs at least one point (its last is the goal)".into());
         }

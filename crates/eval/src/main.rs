@@ -1,18 +1,41 @@
-//! `eval`: `cargo run --release -p eval -- metrics --episodes FILE.jsonl --out FILE.json`.
+//! `eval`: navigation metrics of episode records, and the closed-loop benchmark.
+//!
+//! * `eval metrics --episodes FILE.jsonl --out FILE.json`
+//! * `eval closed-loop --bundle DIR --split test --episodes N --out DIR` (SPAN-Nav from an
+//!   export bundle; `--policy privileged|straight` runs a baseline instead)
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
-use clap::{Parser, Subcommand};
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use data::config::load_toml;
+use data::generate::DataConfig;
+use eval::closed_loop::{
+    ClosedLoopConfig, GoStraight, PlanShape, Policy, Privileged, RunSpec, SpanNavPolicy, open_run, report,
+    run_episodes, split_episodes, table,
+};
 use eval::episodes::read_episodes;
 use eval::metrics::{EpisodeMetrics, aggregate};
+use indicatif::{ProgressBar, ProgressStyle};
+use model::backend::BackendKind;
+use model::span_nav::load_bundle;
 
 #[derive(Parser)]
 #[command(name = "eval", about = "Evaluate span-nav policies")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum PolicyKind {
+    /// SPAN-Nav from `--bundle`.
+    SpanNav,
+    /// The A*+VO planner on the full true map (upper bound).
+    Privileged,
+    /// Straight at the goal (lower bound).
+    Straight,
 }
 
 #[derive(Subcommand)]
@@ -26,16 +49,46 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Runs a policy in the simulator on a split's scenes; resumes an interrupted run in `--out`.
+    ClosedLoop {
+        /// The export bundle (`train export`), for `--policy span-nav`.
+        #[arg(long)]
+        bundle: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "span-nav")]
+        policy: PolicyKind,
+        #[arg(long, default_value = "test")]
+        split: String,
+        /// The first N episodes of the split (all when absent).
+        #[arg(long)]
+        episodes: Option<usize>,
+        #[arg(long, default_value = "configs/eval/tiny.toml")]
+        config: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "flex")]
+        backend: BackendKind,
+    },
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    if let Command::ClosedLoop { backend, .. } = &cli.command {
+        backend.pin_default_device();
+    }
+    match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
     }
+}
+
+fn write_json(out: &Path, json: &serde_json::Value) -> Result<()> {
+    let tmp = out.with_extension("json.partial");
+    std::fs::write(&tmp, serde_json::to_string_pretty(json)?)
+        .with_context(|| format!("{}: cannot write", tmp.display()))?;
+    std::fs::rename(&tmp, out).with_context(|| format!("{}: cannot write", out.display()))
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -49,12 +102,53 @@ fn run(cli: Cli) -> Result<()> {
             let values: Vec<String> =
                 keys.iter().map(|k| format!("{:>7.4}", aggregate[*k].as_f64().unwrap_or(f64::NAN))).collect();
             println!("{:>8} {}", per_episode.len(), values.join(" "));
-            let json = serde_json::json!({ "aggregate": aggregate, "per_episode": per_episode });
-            let tmp = out.with_extension("json.partial");
-            std::fs::write(&tmp, serde_json::to_string_pretty(&json)?)
-                .with_context(|| format!("{}: cannot write", tmp.display()))?;
-            std::fs::rename(&tmp, &out).with_context(|| format!("{}: cannot write", out.display()))?;
+            write_json(&out, &serde_json::json!({ "aggregate": aggregate, "per_episode": per_episode }))
+        }
+        Command::ClosedLoop { bundle, policy, split, episodes, config, out, backend } => {
+            let config: ClosedLoopConfig = load_toml(&config)?;
+            let data: DataConfig = load_toml(&config.data)?;
+            if !["train", "val", "test"].contains(&split.as_str()) {
+                bail!("--split must be train, val or test, got `{split}`");
+            }
+            let shape = PlanShape { waypoints: data.trajectory.waypoints, spacing: data.trajectory.spacing };
+            let loaded = match (policy, &bundle) {
+                (PolicyKind::SpanNav, Some(dir)) => {
+                    let device = backend.device()?;
+                    Some(load_bundle(dir, &device).with_context(|| format!("bundle {}", dir.display()))?)
+                }
+                (PolicyKind::SpanNav, None) => bail!("--policy span-nav needs --bundle DIR"),
+                (_, Some(_)) => bail!("--bundle is only for --policy span-nav"),
+                (_, None) => None,
+            };
+            let mut policy: Box<dyn Policy + '_> = match (&loaded, policy) {
+                (Some(b), _) => Box::new(SpanNavPolicy::new(b, data.grid)?),
+                (None, PolicyKind::Privileged) => {
+                    Box::new(Privileged::new(shape, Privileged::lookahead_for(shape, &data)))
+                }
+                (None, _) => Box::new(GoStraight { shape }),
+            };
+            let spec = RunSpec {
+                policy: policy.name().to_owned(),
+                bundle: bundle.clone(),
+                split: split.clone(),
+                config: config.clone(),
+            };
+            open_run(&out, &spec)?;
+            let scenes = split_episodes(&data, &split, episodes, &config.success_distance);
+            let total: usize = scenes.iter().map(|s| s.episodes.len()).sum();
+            let bar = ProgressBar::new(total as u64).with_style(
+                ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {msg} [{elapsed} < {eta}]")
+                    .expect("a valid template"),
+            );
+            let records = run_episodes(policy.as_mut(), &scenes, &data, &config, &out, &|r| {
+                bar.set_message(format!("{} {}", r.metrics_input.episode_id, r.end));
+                bar.inc(1);
+            })?;
+            bar.finish_and_clear();
+            let report = report(&spec.policy, &split, &records);
+            write_json(&out.join("report.json"), &report)?;
+            print!("{}", table(&report));
+            Ok(())
         }
     }
-    Ok(())
 }

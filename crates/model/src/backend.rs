@@ -64,6 +64,17 @@ impl BackendKind {
             other => Err(BackendError::NotCompiled(other)),
         }
     }
+
+    /// Points burn's fallback device at this backend: burn uses `Device::default()` where it has
+    /// no device at hand (loading optimizer state does), and that is wgpu whenever wgpu is
+    /// compiled in. Call it first thing in `main`, before any other thread exists; a
+    /// `BURN_DEVICE` already set wins.
+    pub fn pin_default_device(self) {
+        if std::env::var_os("BURN_DEVICE").is_none() {
+            // SAFETY: the caller runs this before starting any other thread (see above).
+            unsafe { std::env::set_var("BURN_DEVICE", self.name()) };
+        }
+    }
 }
 
 impl fmt::Display for BackendKind {

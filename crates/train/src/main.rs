@@ -87,7 +87,7 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Vqvae { run: RunCli { config, out, backend, max_steps, resume } } => {
-            pin_default_device(backend);
+            backend.pin_default_device();
             let report = vqvae::run(&VqVaeArgs { config, out: out.clone(), backend, max_steps, resume })?;
             println!(
                 "{}: {} steps; val IoU {:.4} continuous, {:.4} quantized; codebook perplexity {:.1}, usage {:.1}%",
@@ -110,7 +110,7 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn stage(kind: StageKind, cli: RunCli, from: Option<PathBuf>) -> Result<()> {
-    pin_default_device(cli.backend);
+    cli.backend.pin_default_device();
     let args = StageArgs {
         stage: kind,
         config: cli.config,
@@ -139,13 +139,4 @@ fn stage(kind: StageKind, cli: RunCli, from: Option<PathBuf>) -> Result<()> {
         report.samples_per_second
     );
     Ok(())
-}
-
-/// burn falls back to `Device::default()` where it has no device at hand (loading optimizer
-/// state does), and that is wgpu whenever wgpu is compiled in. Point it at the chosen backend.
-fn pin_default_device(backend: BackendKind) {
-    if std::env::var_os("BURN_DEVICE").is_none() {
-        // SAFETY: called at the start of `main`, before any other thread exists.
-        unsafe { std::env::set_var("BURN_DEVICE", backend.name()) };
-    }
 }

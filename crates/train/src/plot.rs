@@ -5,6 +5,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use data::draw::line;
 use image::{Rgb, RgbImage};
 
 /// A named curve: `(step, value)` points in step order.
@@ -62,31 +63,6 @@ pub fn loss_curves(series: &[Series], path: &Path) -> Result<()> {
     let tmp = path.with_file_name(format!(".{name}.tmp.png"));
     img.save(&tmp).with_context(|| format!("{}: cannot write", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))
-}
-
-/// Bresenham's line from `a` to `b`.
-fn line(img: &mut RgbImage, a: (i64, i64), b: (i64, i64), color: Rgb<u8>) {
-    let (mut x, mut y) = a;
-    let (dx, dy) = ((b.0 - a.0).abs(), -(b.1 - a.1).abs());
-    let (sx, sy) = ((b.0 - a.0).signum(), (b.1 - a.1).signum());
-    let mut err = dx + dy;
-    loop {
-        if x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
-            img.put_pixel(x as u32, y as u32, color);
-        }
-        if (x, y) == b {
-            break;
-        }
-        let e2 = 2 * err;
-        if e2 >= dy {
-            err += dy;
-            x += sx;
-        }
-        if e2 <= dx {
-            err += dx;
-            y += sy;
-        }
-    }
 }
 
 /// The `kind = "train"` records of `metrics.jsonl` as one series per term in `terms`.

@@ -24,7 +24,8 @@ use crate::dataset::{
 };
 use crate::occupancy::OccupancyGrid;
 use crate::planner::{
-    Knowledge, Outcome, PlannerMap, Walker, Walkers, segment_min_distance, segment_point_distance,
+    Knowledge, MovingDisc, Outcome, PlannedEpisode, PlannerMap, Walker, Walkers, segment_min_distance,
+    segment_point_distance,
 };
 use crate::pose::Pose2;
 use crate::rng::Rng;
@@ -278,24 +279,61 @@ fn walkers(
     Walkers::new(walkers)
 }
 
-fn simulate_scene(config: &DataConfig, scene: SceneRef) -> SimScene {
-    let seed = scene_seed(config, scene);
+/// A scene prepared for episodes: its world and planner map.
+pub struct PreparedScene {
+    pub scene: SceneRef,
+    pub world: VoxelWorld,
+    pub planner: PlannerMap,
+}
+
+/// Builds a scene's world and planner map, as `generate` does.
+pub fn prepare_scene(config: &DataConfig, scene: SceneRef) -> PreparedScene {
     let world = scene_world(config, scene);
-    let planner = PlannerMap::new(planning_map(&world, config.planner.z_limit), config.planner, seed);
-    let rng = Rng::new(seed).fork(1);
-    let episodes = (0..config.episodes_per_scene)
-        .filter_map(|e| simulate_episode(config, scene.family, &world, &planner, &mut rng.fork(e as u64)))
+    let planner = PlannerMap::new(
+        planning_map(&world, config.planner.z_limit),
+        config.planner,
+        scene_seed(config, scene),
+    );
+    PreparedScene { scene, world, planner }
+}
+
+/// An episode as drawn, before anything is rendered: the task, start and goal, the pedestrians
+/// at the start and the expert's (A*+VO, observed map) executed run.
+#[derive(Debug, Clone)]
+pub struct DrawnEpisode {
+    pub task: TaskKind,
+    pub instruction: String,
+    pub start: Pose2,
+    pub goal: [f64; 2],
+    /// The pedestrians before the episode starts (the run moved a copy).
+    pub crowd: Walkers,
+    pub run: PlannedEpisode,
+}
+
+/// Draws every episode of a scene exactly as `generate` does, in the same order: the dataset's
+/// episode `{scene}-e{i:02}` is element `i`. Each comes with the generator it leaves behind
+/// (the recording draws from it).
+pub fn draw_episodes(config: &DataConfig, prepared: &PreparedScene) -> Vec<(DrawnEpisode, Rng)> {
+    let rng = Rng::new(scene_seed(config, prepared.scene)).fork(1);
+    (0..config.episodes_per_scene)
+        .filter_map(|e| {
+            let mut rng = rng.fork(e as u64);
+            draw_episode(config, prepared, &mut rng).map(|episode| (episode, rng))
+        })
+        .collect()
+}
+
+fn simulate_scene(config: &DataConfig, scene: SceneRef) -> SimScene {
+    let prepared = prepare_scene(config, scene);
+    let episodes = draw_episodes(config, &prepared)
+        .into_iter()
+        .map(|(drawn, mut rng)| record_episode(config, &prepared.world, drawn, &mut rng))
         .collect();
     SimScene { scene, episodes }
 }
 
-fn simulate_episode(
-    config: &DataConfig,
-    family: Family,
-    world: &VoxelWorld,
-    planner: &PlannerMap,
-    rng: &mut Rng,
-) -> Option<SimEpisode> {
+fn draw_episode(config: &DataConfig, prepared: &PreparedScene, rng: &mut Rng) -> Option<DrawnEpisode> {
+    let PreparedScene { scene, world, planner } = prepared;
     let (lo, hi) = (config.goal_distance[0], config.goal_distance[1]);
     // Urban episodes start and end on the sidewalk.
     let sidewalk = material("sidewalk");
@@ -303,7 +341,7 @@ fn simulate_episode(
         (Some(ix), Some(iy)) => world.ground(ix, iy) == sidewalk,
         _ => false,
     };
-    let allowed: &dyn Fn([f64; 2]) -> bool = match family {
+    let allowed: &dyn Fn([f64; 2]) -> bool = match scene.family {
         Family::Indoor => &|_| true,
         Family::Urban => &on_sidewalk,
     };
@@ -317,16 +355,16 @@ fn simulate_episode(
         let start_pose =
             Pose2::new(start[0], start[1], rng.range(-std::f64::consts::PI, std::f64::consts::PI));
         let p = &config.pedestrians;
-        let count = match family {
+        let count = match scene.family {
             Family::Indoor => usize::from(rng.chance(p.indoor_chance)) * p.indoor_count,
             Family::Urban => p.urban_count,
         };
-        let mut crowd = walkers(rng, planner, p, count, start, goal);
-        let run = planner.plan_episode(start_pose, goal, &mut crowd, Knowledge::Observed);
+        let crowd = walkers(rng, planner, p, count, start, goal);
+        let run = planner.plan_episode(start_pose, goal, &mut crowd.clone(), Knowledge::Observed);
         if run.outcome != Outcome::Reached {
             continue;
         }
-        let (task, instruction) = match family {
+        let (task, instruction) = match scene.family {
             Family::Urban => (TaskKind::Urban, urban_instruction(world, &start_pose, goal, &run.poses, rng)),
             Family::Indoor => {
                 let vln = rng.unit() * (config.tasks.pointgoal + config.tasks.vln) >= config.tasks.pointgoal;
@@ -337,32 +375,42 @@ fn simulate_episode(
                 }
             }
         };
-        let dt = config.planner.controller.dt;
-        let steps: Vec<SimStep> = (0..run.poses.len())
-            .step_by(config.record_every)
-            .map(|i| {
-                let pose = run.poses[i];
-                let persons: Vec<Person> = run.obstacles[i]
-                    .iter()
-                    .map(|o| Person { position: o.position, radius: o.radius, height: p.height })
-                    .collect();
-                let mut rendered = config.cameras.iter().map(|c| render(world, c, &pose, &persons));
-                let first = rendered.next().expect("a dataset has cameras");
-                let depth = first.depth;
-                let frames = std::iter::once(first.rgb).chain(rendered.map(|f| f.rgb)).collect();
-                let annotated = rng.chance(config.annotated_fraction);
-                let occupancy = annotated.then(|| crop_occupancy(world, &pose, &config.grid, &persons));
-                let t = &config.trajectory;
-                let trajectory = Trajectory::from_world_path(&pose, &run.poses[i..], t.spacing, t.waypoints)
-                    .expect("executed poses are finite and non-empty");
-                let pedestrians = persons.iter().map(|p| [p.position[0], p.position[1], p.radius]).collect();
-                SimStep { time: i as f64 * dt, pose, pedestrians, frames, depth, trajectory, occupancy }
-            })
-            .collect();
-        let qa = draft_qa(config, world, &steps, rng);
-        return Some(SimEpisode { task, instruction, goal, steps, qa });
+        return Some(DrawnEpisode { task, instruction, start: start_pose, goal, crowd, run });
     }
     None
+}
+
+/// Dynamic obstacles as the people the renderer draws and the occupancy labels hold.
+pub fn persons_at(config: &DataConfig, obstacles: &[MovingDisc]) -> Vec<Person> {
+    obstacles
+        .iter()
+        .map(|o| Person { position: o.position, radius: o.radius, height: config.pedestrians.height })
+        .collect()
+}
+
+fn record_episode(config: &DataConfig, world: &VoxelWorld, drawn: DrawnEpisode, rng: &mut Rng) -> SimEpisode {
+    let DrawnEpisode { task, instruction, goal, run, .. } = drawn;
+    let dt = config.planner.controller.dt;
+    let steps: Vec<SimStep> = (0..run.poses.len())
+        .step_by(config.record_every)
+        .map(|i| {
+            let pose = run.poses[i];
+            let persons = persons_at(config, &run.obstacles[i]);
+            let mut rendered = config.cameras.iter().map(|c| render(world, c, &pose, &persons));
+            let first = rendered.next().expect("a dataset has cameras");
+            let depth = first.depth;
+            let frames = std::iter::once(first.rgb).chain(rendered.map(|f| f.rgb)).collect();
+            let annotated = rng.chance(config.annotated_fraction);
+            let occupancy = annotated.then(|| crop_occupancy(world, &pose, &config.grid, &persons));
+            let t = &config.trajectory;
+            let trajectory = Trajectory::from_world_path(&pose, &run.poses[i..], t.spacing, t.waypoints)
+                .expect("executed poses are finite and non-empty");
+            let pedestrians = persons.iter().map(|p| [p.position[0], p.position[1], p.radius]).collect();
+            SimStep { time: i as f64 * dt, pose, pedestrians, frames, depth, trajectory, occupancy }
+        })
+        .collect();
+    let qa = draft_qa(config, world, &steps, rng);
+    SimEpisode { task, instruction, goal, steps, qa }
 }
 
 fn draft_qa(config: &DataConfig, world: &VoxelWorld, steps: &[SimStep], rng: &mut Rng) -> Vec<SimQa> {

@@ -29,6 +29,7 @@ mod crowd;
 mod distance;
 mod episode;
 mod footprint;
+mod geodesic;
 mod known;
 mod map2;
 mod roadmap;
@@ -43,6 +44,7 @@ pub use crowd::{Crowd, MovingDisc, Walker, Walkers};
 pub use distance::{CappedDistance, clearance, dt1d, edt};
 pub use episode::{GuidePath, Knowledge, Outcome, PlannedEpisode, PlannerMap, Profile};
 pub use footprint::{Cover, Footprint};
+pub use geodesic::geodesic_distance;
 pub use known::{Cell, KnownMap, ReceptiveField};
 pub use map2::{Map2, traversability};
 pub use roadmap::{

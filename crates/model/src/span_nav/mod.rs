@@ -9,6 +9,7 @@ pub mod history;
 pub mod model;
 pub mod planner;
 pub mod projector;
+pub mod prompt;
 pub mod sequence;
 
 pub use bundle::{Bundle, BundleConfig, applied_fully, image_processor, load_bundle, save_bundle};
@@ -17,3 +18,4 @@ pub use model::{
     Forcing, FrameTokens, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, QaInput, QaOutput, SpanNav,
 };
 pub use planner::{Plan, PlannerSession};
+pub use prompt::{nav_prompt, qa_prompt};

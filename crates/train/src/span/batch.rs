@@ -11,7 +11,8 @@ use model::qwen3vl::preprocess::ImageProcessor;
 use model::qwen3vl::tokenizer::Tokenizer;
 use model::span_nav::{MarkedFrame, NavInput, Occupancy, QaInput, SpanNav};
 
-use super::samples::{Corpus, DrawnNav, nav_prompt, qa_prompt};
+use super::samples::{Corpus, DrawnNav};
+use model::span_nav::{nav_prompt, qa_prompt};
 
 /// What turns rows into inputs.
 pub struct Inputs<'a> {

@@ -159,20 +159,3 @@ impl Corpus {
 pub fn batch_rng(seed: u64, step: u64, micro: usize) -> Rng {
     Rng::new(seed).fork(step).fork(micro as u64)
 }
-
-/// The navigation prompt around the frames: `(prefix, suffix)`.
-pub fn nav_prompt(instruction: &str) -> (String, String) {
-    (
-        format!("<|im_start|>user\nYou are a robot. Task: {instruction}\nObservations:"),
-        "<|im_end|>\n<|im_start|>assistant\n".to_owned(),
-    )
-}
-
-/// The QA prompt: `(question before the frames, text after them, answer)`.
-pub fn qa_prompt(question: &str, answer: &str) -> (String, String, String) {
-    (
-        format!("<|im_start|>user\n{question}\n"),
-        "<|im_end|>\n<|im_start|>assistant\n".to_owned(),
-        format!("{answer}<|im_end|>"),
-    )
-}

@@ -1,0 +1,17 @@
+//! The closed-loop benchmark (`eval closed-loop`): policies driven through held-out simulated
+//! scenes, scored with the navigation metrics. `run` documents the loop and the output
+//! directory; `sim` the robot, controller and collisions; `policy` SPAN-Nav and the baselines.
+
+pub mod config;
+pub mod episodes;
+pub mod picture;
+pub mod policy;
+pub mod report;
+pub mod run;
+pub mod sim;
+
+pub use config::{ClosedLoopConfig, SuccessDistance};
+pub use episodes::{EvalEpisode, EvalScene, split_episodes};
+pub use policy::{GoStraight, Observation, PlanShape, Planned, Policy, Privileged, SpanNavPolicy};
+pub use report::{report, table};
+pub use run::{ClosedLoopRecord, RunSpec, open_run, run_episodes};

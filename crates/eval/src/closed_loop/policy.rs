@@ -1,0 +1,206 @@
+//! The policies the harness runs: SPAN-Nav from an export bundle, and the two baselines — the
+//! privileged A*+VO planner on the full map (the upper bound) and going straight at the goal
+//! (the lower bound). All three answer each plan step with `M` waypoints in the robot frame.
+
+use anyhow::{Context, Result, bail};
+use data::generate::{DataConfig, PreparedScene};
+use data::grid::GridSpec;
+use data::occupancy::OccupancyGrid;
+use data::planner::{Knowledge, PlannerMap, Walkers};
+use data::pose::Pose2;
+use data::rng::Rng;
+use data::trajectory::{Trajectory, Waypoint};
+use image::RgbImage;
+use model::span_nav::{Bundle, PlannerSession, nav_prompt};
+
+use super::episodes::EvalEpisode;
+
+/// What a policy sees at a plan step. SPAN-Nav uses the frames (and the instruction given at
+/// the episode's start) only; the baselines use the privileged state.
+pub struct Observation<'a> {
+    /// One frame per camera, in camera order (empty for policies that do not look).
+    pub frames: &'a [RgbImage],
+    pub pose: Pose2,
+    pub goal: [f64; 2],
+    pub crowd: &'a Walkers,
+    pub scene: &'a PreparedScene,
+}
+
+/// A plan step's answer.
+pub struct Planned {
+    /// `M` waypoints `(x, y, θ)` relative to the robot (metres, radians).
+    pub trajectory: Trajectory,
+    /// The occupancy the policy predicts around the robot (policies with an occupancy head).
+    pub occupancy: Option<OccupancyGrid>,
+}
+
+pub trait Policy {
+    /// `span-nav`, `privileged`, `straight`.
+    fn name(&self) -> &'static str;
+    /// Whether the harness must render the cameras for it.
+    fn needs_frames(&self) -> bool;
+    /// Starts an episode.
+    fn begin(&mut self, episode: &EvalEpisode, scene: &PreparedScene) -> Result<()>;
+    fn plan(&mut self, observation: &Observation) -> Result<Planned>;
+}
+
+/// The shape of the plans: `M` waypoints `spacing` metres apart along the path.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanShape {
+    pub waypoints: usize,
+    pub spacing: f64,
+}
+
+/// Straight at the goal: waypoints on the segment to the goal, stopping on it.
+pub struct GoStraight {
+    pub shape: PlanShape,
+}
+
+impl Policy for GoStraight {
+    fn name(&self) -> &'static str {
+        "straight"
+    }
+
+    fn needs_frames(&self) -> bool {
+        false
+    }
+
+    fn begin(&mut self, _episode: &EvalEpisode, _scene: &PreparedScene) -> Result<()> {
+        Ok(())
+    }
+
+    fn plan(&mut self, o: &Observation) -> Result<Planned> {
+        let [bx, by] = o.pose.inverse_transform_point(o.goal);
+        let (distance, bearing) = (bx.hypot(by), by.atan2(bx));
+        let waypoints = (1..=self.shape.waypoints)
+            .map(|m| {
+                let s = (m as f64 * self.shape.spacing).min(distance);
+                Waypoint { x: s * bearing.cos(), y: s * bearing.sin(), theta: bearing }
+            })
+            .collect();
+        Ok(Planned { trajectory: Trajectory { waypoints }, occupancy: None })
+    }
+}
+
+/// The privileged A*+VO planner: at each plan step the data's expert planner runs from the
+/// robot's pose on the full true map (A* on the roadmap, the truncated-VO controller among a
+/// copy of the pedestrians) for `lookahead_steps` control steps, and its executed path,
+/// resampled like the dataset's labels, is the plan.
+pub struct Privileged {
+    pub shape: PlanShape,
+    pub lookahead_steps: usize,
+    /// The scene's planner with its episode cut to the lookahead.
+    planner: Option<(String, PlannerMap)>,
+}
+
+impl Privileged {
+    pub fn new(shape: PlanShape, lookahead_steps: usize) -> Self {
+        Self { shape, lookahead_steps, planner: None }
+    }
+
+    /// Control steps to look ahead so that the plan can fill `shape` at half the robot's top
+    /// speed.
+    pub fn lookahead_for(shape: PlanShape, data: &DataConfig) -> usize {
+        let length = shape.waypoints as f64 * shape.spacing;
+        let seconds = length / (0.5 * data.planner.robot.max_speed);
+        (seconds / data.planner.controller.dt).ceil() as usize
+    }
+}
+
+impl Policy for Privileged {
+    fn name(&self) -> &'static str {
+        "privileged"
+    }
+
+    fn needs_frames(&self) -> bool {
+        false
+    }
+
+    fn begin(&mut self, episode: &EvalEpisode, scene: &PreparedScene) -> Result<()> {
+        if self.planner.as_ref().is_none_or(|(id, _)| *id != episode.scene_id) {
+            let mut planner = scene.planner.clone();
+            planner.config.episode.max_steps = self.lookahead_steps;
+            self.planner = Some((episode.scene_id.clone(), planner));
+        }
+        Ok(())
+    }
+
+    fn plan(&mut self, o: &Observation) -> Result<Planned> {
+        let (_, planner) = self.planner.as_ref().context("plan before begin")?;
+        let run = planner.plan_episode(o.pose, o.goal, &mut o.crowd.clone(), Knowledge::Privileged);
+        let trajectory =
+            Trajectory::from_world_path(&o.pose, &run.poses, self.shape.spacing, self.shape.waypoints)?;
+        Ok(Planned { trajectory, occupancy: None })
+    }
+}
+
+/// SPAN-Nav from an export bundle: one planner session per episode, the instruction in the
+/// prompt, the cameras' frames each step.
+pub struct SpanNavPolicy<'m> {
+    bundle: &'m Bundle,
+    grid: GridSpec,
+    session: Option<PlannerSession<'m>>,
+}
+
+impl<'m> SpanNavPolicy<'m> {
+    /// `grid` is the occupancy grid the model's decoder predicts (the data config's).
+    pub fn new(bundle: &'m Bundle, grid: GridSpec) -> Result<Self> {
+        let v = &bundle.config.vqvae;
+        let [z, x, y] = grid.shape_zxy();
+        if bundle.config.span_nav.occupancy && (v.height_slices, v.grid) != (z, [x, y]) {
+            bail!(
+                "the bundle's occupancy decoder predicts {} × {:?} cells but the data config's grid has {z} × [{x}, {y}]",
+                v.height_slices,
+                v.grid
+            );
+        }
+        Ok(Self { bundle, grid, session: None })
+    }
+}
+
+impl Policy for SpanNavPolicy<'_> {
+    fn name(&self) -> &'static str {
+        "span-nav"
+    }
+
+    fn needs_frames(&self) -> bool {
+        true
+    }
+
+    fn begin(&mut self, episode: &EvalEpisode, _scene: &PreparedScene) -> Result<()> {
+        let (prefix, suffix) = nav_prompt(&episode.instruction);
+        let tokenizer = &self.bundle.tokenizer;
+        let seed = episode.episode_id.bytes().fold(Rng::new(0), |rng, b| rng.fork(u64::from(b))).next_u64();
+        self.session = Some(PlannerSession::new(
+            &self.bundle.model,
+            tokenizer.encode(&prefix)?,
+            tokenizer.encode(&suffix)?,
+            seed,
+        ));
+        Ok(())
+    }
+
+    fn plan(&mut self, o: &Observation) -> Result<Planned> {
+        let session = self.session.as_mut().context("plan before begin")?;
+        let plan = session.step_images(o.frames, &self.bundle.processor)?;
+        let waypoints = plan
+            .trajectory
+            .iter()
+            .map(|&[x, y, t]| Waypoint { x: x.into(), y: y.into(), theta: t.into() })
+            .collect();
+        let occupancy = match plan.occupancy_logits {
+            Some(logits) => {
+                let occupied: Vec<f32> = logits
+                    .greater_elem(0.0)
+                    .float()
+                    .into_data()
+                    .convert::<f32>()
+                    .try_to_vec::<f32>()
+                    .map_err(|e| anyhow::anyhow!("occupancy logits: {e:?}"))?;
+                Some(OccupancyGrid::from_dense(self.grid, &occupied)?)
+            }
+            None => None,
+        };
+        Ok(Planned { trajectory: Trajectory { waypoints }, occupancy })
+    }
+}

@@ -1,0 +1,208 @@
+//! The closed-loop harness on the tiny data config's held-out scenes: the baselines bracket the
+//! benchmark, an interrupted evaluation resumes to the same report, and SPAN-Nav from an export
+//! bundle runs in the loop deterministically.
+
+use std::path::{Path, PathBuf};
+
+use data::config::load_toml;
+use data::generate::DataConfig;
+use eval::closed_loop::{
+    ClosedLoopConfig, ClosedLoopRecord, EvalScene, GoStraight, PlanShape, Policy, Privileged, RunSpec,
+    SpanNavPolicy, open_run, report, run_episodes, split_episodes,
+};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn setup(limit: Option<usize>) -> (ClosedLoopConfig, DataConfig, Vec<EvalScene>) {
+    let mut config: ClosedLoopConfig = load_toml(&root().join("configs/eval/tiny.toml")).unwrap();
+    config.data = root().join(&config.data);
+    let data: DataConfig = load_toml(&config.data).unwrap();
+    let scenes = split_episodes(&data, "test", limit, &config.success_distance);
+    (config, data, scenes)
+}
+
+fn shape(data: &DataConfig) -> PlanShape {
+    PlanShape { waypoints: data.trajectory.waypoints, spacing: data.trajectory.spacing }
+}
+
+fn evaluate(
+    policy: &mut dyn Policy,
+    scenes: &[EvalScene],
+    data: &DataConfig,
+    config: &ClosedLoopConfig,
+    out: &Path,
+) -> Vec<ClosedLoopRecord> {
+    let spec =
+        RunSpec { policy: policy.name().into(), bundle: None, split: "test".into(), config: config.clone() };
+    open_run(out, &spec).unwrap();
+    run_episodes(policy, scenes, data, config, out, &|_| {}).unwrap()
+}
+
+fn sr(records: &[ClosedLoopRecord]) -> f64 {
+    report("p", "test", records)["all"]["sr"].as_f64().unwrap()
+}
+
+#[test]
+fn the_privileged_planner_succeeds_and_going_straight_does_far_worse() {
+    let (config, data, scenes) = setup(None);
+    let tmp = tempfile::tempdir().unwrap();
+    let mut privileged = Privileged::new(shape(&data), Privileged::lookahead_for(shape(&data), &data));
+    let upper = evaluate(&mut privileged, &scenes, &data, &config, &tmp.path().join("privileged"));
+    let mut straight = GoStraight { shape: shape(&data) };
+    let lower = evaluate(&mut straight, &scenes, &data, &config, &tmp.path().join("straight"));
+    assert!(upper.len() >= 6, "the tiny test split has {} episodes", upper.len());
+    let (sr_upper, sr_lower) = (sr(&upper), sr(&lower));
+    assert!(sr_upper >= 0.95, "privileged SR {sr_upper}");
+    assert!(sr_lower <= sr_upper - 0.3, "straight SR {sr_lower} vs privileged {sr_upper}");
+    // Going straight at a goal behind a wall ends against the wall.
+    assert!(lower.iter().any(|r| r.metrics_input.collisions > 0));
+    for r in upper.iter().chain(&lower) {
+        let m = &r.metrics_input;
+        assert!(distance(*m.reference_path.last().unwrap(), scenes_goal(&scenes, &m.episode_id)) < 1e-9);
+        assert!(
+            m.geodesic_start_distance.unwrap()
+                >= distance(m.agent_path[0], *m.reference_path.last().unwrap()) - 1e-9
+        );
+    }
+    let picture =
+        tmp.path().join("privileged/pictures").join(format!("{}.png", upper[0].metrics_input.episode_id));
+    assert!(image::open(&picture).unwrap().width() >= 400);
+}
+
+fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+fn scenes_goal(scenes: &[EvalScene], id: &str) -> [f64; 2] {
+    scenes.iter().flat_map(|s| &s.episodes).find(|e| e.episode_id == id).unwrap().goal
+}
+
+#[test]
+fn an_interrupted_evaluation_resumes_to_the_same_report() {
+    let (config, data, scenes) = setup(Some(4));
+    let tmp = tempfile::tempdir().unwrap();
+    let policy = || Privileged::new(shape(&data), Privileged::lookahead_for(shape(&data), &data));
+    let straight_through = evaluate(&mut policy(), &scenes, &data, &config, &tmp.path().join("a"));
+    // Killed after two episodes (records are written whole, so that is all a kill leaves, plus
+    // perhaps a partial temporary file), then started again with a fresh policy.
+    let b = tmp.path().join("b");
+    let (_, _, first) = setup(Some(2));
+    evaluate(&mut policy(), &first, &data, &config, &b);
+    std::fs::write(b.join("records/.indoor-005-e02.json.partial"), "{\"episode_").unwrap();
+    let resumed = evaluate(&mut policy(), &scenes, &data, &config, &b);
+    assert_eq!(resumed, straight_through);
+    assert_eq!(report("privileged", "test", &resumed), report("privileged", "test", &straight_through));
+    let read = |dir: &str| std::fs::read(tmp.path().join(dir).join("episodes.jsonl")).unwrap();
+    assert_eq!(read("a"), read("b"));
+    // The records are `eval metrics` input.
+    let lines = eval::episodes::read_episodes(&b.join("episodes.jsonl")).unwrap();
+    assert_eq!(lines.len(), 4);
+}
+
+#[test]
+fn a_directory_of_another_run_is_refused() {
+    let (config, data, _) = setup(Some(1));
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    let spec = |policy: &str| RunSpec {
+        policy: policy.into(),
+        bundle: None,
+        split: "test".into(),
+        config: config.clone(),
+    };
+    open_run(&out, &spec("straight")).unwrap();
+    let e = open_run(&out, &spec("privileged")).unwrap_err().to_string();
+    assert!(e.contains("run.json") && e.contains("privileged"), "{e}");
+    let other = tmp.path().join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::write(other.join("notes.txt"), "mine").unwrap();
+    let e = open_run(&other, &spec("straight")).unwrap_err().to_string();
+    assert!(e.contains("not a closed-loop run directory"), "{e}");
+    assert_eq!(data.record_every, 5);
+}
+
+/// A word-level tokenizer knowing the prompt's markup (everything else is `[UNK]`).
+fn tokenizer_json() -> String {
+    let specials = ["<|im_start|>", "<|im_end|>", "<|vision_start|>", "<|vision_end|>", "<|image_pad|>"];
+    let added: Vec<serde_json::Value> = specials
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            serde_json::json!({"id": i + 1, "content": t, "single_word": false, "lstrip": false, "rstrip": false,
+                "normalized": false, "special": true})
+        })
+        .collect();
+    let mut vocab = serde_json::Map::new();
+    vocab.insert("[UNK]".into(), 0.into());
+    for (i, t) in specials.iter().enumerate() {
+        vocab.insert((*t).into(), (i + 1).into());
+    }
+    for (i, w) in ["You", "are", "a", "robot", "Task", "go", "to", "the"].iter().enumerate() {
+        vocab.insert((*w).into(), (i + 10).into());
+    }
+    serde_json::json!({
+        "version": "1.0", "truncation": null, "padding": null, "added_tokens": added, "normalizer": null,
+        "pre_tokenizer": {"type": "Whitespace"}, "post_processor": null, "decoder": null,
+        "model": {"type": "WordLevel", "vocab": vocab, "unk_token": "[UNK]"}
+    })
+    .to_string()
+}
+
+#[test]
+fn span_nav_from_a_bundle_runs_in_the_loop_deterministically() {
+    use burn::prelude::Device;
+    use model::occ_vqvae::model::VqVaeConfig;
+    use model::qwen3vl::Qwen3VlConfig;
+    use model::span_nav::{SpanNav, SpanNavConfig, load_bundle, save_bundle};
+
+    let (mut config, data, scenes) = setup(Some(2));
+    config.min_step_limit = 3;
+    config.step_limit_factor = 0.01;
+    let tmp = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    device.seed(3);
+    let vlm = Qwen3VlConfig::load(&root().join("configs/vlm/tiny.json")).unwrap();
+    let [z, x, y] = data.grid.shape_zxy();
+    let vqvae = VqVaeConfig {
+        height_slices: z,
+        grid: [x, y],
+        channels: 8,
+        channel_mult: vec![1, 2],
+        res_blocks: 1,
+        latent_dim: 4,
+        codes: 16,
+        beta: 1.0,
+    };
+    let mut span = SpanNavConfig::default();
+    span.projector.width = 16;
+    span.projector.heads = 2;
+    span.action_head.hidden = 32;
+    let model = SpanNav::new(&span, &vlm, &vqvae, &device);
+    let tokenizer = tmp.path().join("tokenizer.json");
+    std::fs::write(&tokenizer, tokenizer_json()).unwrap();
+    let dir = tmp.path().join("bundle");
+    save_bundle(&model, &vqvae, &tokenizer, &dir).unwrap();
+    let bundle = load_bundle(&dir, &device).unwrap();
+
+    let run = |out: &str| {
+        let mut policy = SpanNavPolicy::new(&bundle, data.grid).unwrap();
+        evaluate(&mut policy, &scenes, &data, &config, &tmp.path().join(out))
+    };
+    let (a, b) = (run("a"), run("b"));
+    assert_eq!(a, b, "a replayed evaluation is identical");
+    assert_eq!(a.len(), 2);
+    for r in &a {
+        assert!(r.plans <= 3 && r.policy == "span-nav");
+        let iou = r.occupancy_iou.expect("SPAN-Nav predicts occupancy");
+        assert!((0.0..=1.0).contains(&iou));
+        let id = &r.metrics_input.episode_id;
+        let pair = image::open(tmp.path().join("a/pictures").join(format!("{id}-occupancy.png"))).unwrap();
+        assert_eq!(pair.height(), 3 * x as u32);
+    }
+    // A bundle whose decoder predicts another grid is refused.
+    let mut other = data.grid;
+    other.x.max += 1.0;
+    assert!(SpanNavPolicy::new(&bundle, other).is_err());
+}
