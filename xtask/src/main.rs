@@ -4,10 +4,16 @@
 //!   release mode, then prints one table of medians and throughputs read from criterion's
 //!   result files, so benchmark figures can be quoted from one run.
 //! * `cargo xtask demo`: the whole walk on the embedded default, in release mode: `data generate`
-//!   → `train vqvae` → `train stage1` → `train stage2` → `train export`, each into its usual
-//!   directory (`data/tiny`, `runs/vqvae`, `runs/stage1`, `runs/stage2`, `bundle`), then one
-//!   summary read from the runs' `report.json`. A step whose output already exists is skipped;
-//!   `--fresh` removes them first.
+//!   → `train vqvae` → `train stage1` → `train stage2` → `train export` → `eval closed-loop`
+//!   (the exported SPAN-Nav, then the privileged A*+VO and go-straight baselines on the same
+//!   held-out episodes), each into its usual directory (`data/tiny`, `runs/vqvae`,
+//!   `runs/stage1`, `runs/stage2`, `bundle`, `runs/eval-*`), then one summary read from the
+//!   runs' `report.json`. A step whose output already exists is skipped; `--fresh` removes them
+//!   first.
+//! * `cargo xtask ablate [--seeds K] [--stage1-steps N] [--stage2-steps N] [--only NAME]`: the
+//!   paper's ablation variants on the tiny config (see `ablate`), after the demo.
+
+mod ablate;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -31,11 +37,26 @@ enum Task {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
-    /// Generate the tiny dataset, pretrain the VQ-VAE, train both SPAN-Nav stages and export.
+    /// Generate the tiny dataset, pretrain the VQ-VAE, train both SPAN-Nav stages, export and
+    /// evaluate in the closed loop.
     Demo {
         /// Remove the demo's outputs first instead of reusing them.
         #[arg(long)]
         fresh: bool,
+    },
+    /// Train and evaluate the paper's ablation variants on the tiny config (after the demo).
+    Ablate {
+        #[arg(long, default_value_t = 2)]
+        seeds: u64,
+        /// Stage-1 steps instead of the tiny config's.
+        #[arg(long)]
+        stage1_steps: Option<i64>,
+        /// Stage-2 steps instead of the tiny config's.
+        #[arg(long)]
+        stage2_steps: Option<i64>,
+        /// Only the variants whose name contains this (`cot`, `tokens`, ...).
+        #[arg(long)]
+        only: Option<String>,
     },
 }
 
@@ -43,6 +64,10 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Task::Bench { args } => bench(&args),
         Task::Demo { fresh } => demo(fresh),
+        Task::Ablate { seeds, stage1_steps, stage2_steps, only } => {
+            let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+            ablate::ablate(&root, &ablate::AblateArgs { seeds, stage1_steps, stage2_steps, only })
+        }
     }
 }
 
@@ -53,7 +78,7 @@ struct DemoStep {
     args: &'static [&'static str],
 }
 
-const DEMO: [DemoStep; 5] = [
+const DEMO: [DemoStep; 8] = [
     DemoStep {
         name: "data generate",
         output: "data/tiny",
@@ -90,12 +115,47 @@ const DEMO: [DemoStep; 5] = [
         output: "bundle",
         args: &["-p", "train", "--", "export", "--from", "runs/stage2", "--out", "bundle"],
     },
+    DemoStep {
+        name: "eval span-nav",
+        output: "runs/eval-span-nav",
+        args: &[
+            "-p",
+            "eval",
+            "--",
+            "closed-loop",
+            "--bundle",
+            "bundle",
+            "--split",
+            "test",
+            "--out",
+            "runs/eval-span-nav",
+        ],
+    },
+    DemoStep {
+        name: "eval privileged",
+        output: "runs/eval-privileged",
+        args: &["-p", "eval", "--", "closed-loop", "--policy", "privileged", "--out", "runs/eval-privileged"],
+    },
+    DemoStep {
+        name: "eval straight",
+        output: "runs/eval-straight",
+        args: &["-p", "eval", "--", "closed-loop", "--policy", "straight", "--out", "runs/eval-straight"],
+    },
+];
+
+/// The closed-loop runs of the demo, as the summary lists them.
+const EVAL_RUNS: [(&str, &str); 3] = [
+    ("SPAN-Nav (tiny)", "runs/eval-span-nav"),
+    ("privileged A*+VO", "runs/eval-privileged"),
+    ("go straight", "runs/eval-straight"),
 ];
 
 fn demo(fresh: bool) -> Result<()> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let build =
-        cargo().current_dir(&root).args(["build", "--release", "-p", "data", "-p", "train"]).status()?;
+    let build = cargo()
+        .current_dir(&root)
+        .args(["build", "--release", "-p", "data", "-p", "train", "-p", "eval"])
+        .status()?;
     if !build.success() {
         bail!("building the demo's binaries failed ({build})");
     }
@@ -158,6 +218,17 @@ fn demo(fresh: bool) -> Result<()> {
         );
     }
     println!("bundle: {}", root.join("bundle").display());
+    println!("\nclosed loop on the test split (held-out scenes):");
+    let columns = ["sr", "spl", "ne", "os", "ndtw", "cost", "occupancy_iou"];
+    println!("{:<18} {:>8} {}", "policy", "episodes", columns.map(|c| format!("{c:>7}")).join(" "));
+    for (name, dir) in EVAL_RUNS {
+        let all = &report(dir)?["all"];
+        let cells: Vec<String> = columns
+            .iter()
+            .map(|c| all[*c].as_f64().map_or(format!("{:>7}", "-"), |v| format!("{v:>7.3}")))
+            .collect();
+        println!("{name:<18} {:>8} {}", all["episodes"].as_u64().unwrap_or(0), cells.join(" "));
+    }
     Ok(())
 }
 

@@ -65,7 +65,7 @@ pub fn table(report: &Value) -> String {
         report["by_task"].as_object().into_iter().flatten().map(|(t, v)| (t.clone(), v)).collect();
     rows.push(("all".into(), &report["all"]));
     for (task, metrics) in rows {
-        out += &format!("{task:<10} {:>8}", metrics["episodes"]);
+        out += &format!("{task:<10} {:>8}", metrics["episodes"].as_u64().unwrap_or(0));
         for (key, _) in COLUMNS {
             match metrics.get(key).and_then(Value::as_f64) {
                 Some(v) => out += &format!(" {v:>6.3}"),

@@ -1,0 +1,252 @@
+//! `cargo xtask ablate`: the paper's ablations on the tiny config. Each variant is the tiny
+//! config with one change, trained (stage 1, stage 2 unless the variant skips it), exported and
+//! evaluated in the closed loop on the test split, once per seed; the table gives the mean and
+//! the spread (sample standard deviation) over seeds of the occupancy IoU, SR and SPL.
+//!
+//! Everything goes under `runs/ablate/<variant>/seed-<k>/` (`config.toml`, `stage1`, `stage2`,
+//! `bundle`, `eval`), reused when present, and the table into `runs/ablate/table.md` and
+//! `table.json`. The data and the VQ-VAE are the demo's (`data/tiny`, `runs/vqvae`).
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use serde_json::{Value, json};
+use toml::Table;
+
+use crate::cargo;
+
+/// A variant: its name and its changes to the tiny config, as (table path, key, value).
+struct Variant {
+    name: &'static str,
+    changes: Vec<(&'static str, &'static str, toml::Value)>,
+    stage2: bool,
+}
+
+fn variants() -> Vec<Variant> {
+    let set = |table, key, value: toml::Value| (table, key, value);
+    vec![
+        Variant { name: "full", changes: vec![], stage2: true },
+        Variant {
+            name: "discrete token",
+            changes: vec![set("span_nav", "spatial", "discrete".into())],
+            stage2: true,
+        },
+        Variant {
+            name: "w/o occupancy",
+            changes: vec![set("span_nav", "occupancy", false.into())],
+            stage2: true,
+        },
+        Variant { name: "w/o CoT", changes: vec![set("span_nav", "cot", false.into())], stage2: true },
+        Variant { name: "w/o ED init", changes: vec![set("stage1", "ed_init", false.into())], stage2: true },
+        Variant { name: "w/o stage II", changes: vec![], stage2: false },
+        Variant {
+            name: "N = 4 tokens",
+            changes: vec![set("span_nav", "spatial_tokens", 4.into())],
+            stage2: true,
+        },
+        Variant {
+            name: "N = 16 tokens",
+            changes: vec![set("span_nav", "spatial_tokens", 16.into())],
+            stage2: true,
+        },
+    ]
+}
+
+/// Options of `cargo xtask ablate`.
+pub struct AblateArgs {
+    pub seeds: u64,
+    /// Stage step counts instead of the tiny config's (quicker, rougher tables).
+    pub stage1_steps: Option<i64>,
+    pub stage2_steps: Option<i64>,
+    /// Only the variants whose name contains this.
+    pub only: Option<String>,
+}
+
+fn dir_name(name: &str) -> String {
+    name.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '-' }).collect()
+}
+
+fn run(root: &Path, step: &str, args: &[&str]) -> Result<()> {
+    println!("== {step}");
+    let status = cargo().current_dir(root).args(["run", "--release", "-q"]).args(args).status()?;
+    if !status.success() {
+        bail!("{step} failed ({status})");
+    }
+    Ok(())
+}
+
+fn read_json(path: &Path) -> Result<Value> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
+}
+
+/// The tiny config with `variant`'s changes, `seed` and the step counts.
+fn variant_config(base: &Table, variant: &Variant, seed: u64, args: &AblateArgs) -> Result<String> {
+    let mut config = base.clone();
+    config.insert("seed".into(), toml::Value::Integer(seed as i64));
+    let mut changes = variant.changes.clone();
+    if let Some(steps) = args.stage1_steps {
+        changes.push(("stage1", "steps", steps.into()));
+    }
+    if let Some(steps) = args.stage2_steps {
+        changes.push(("stage2", "steps", steps.into()));
+    }
+    for (table, key, value) in changes {
+        let mut at = &mut config;
+        for part in table.split('.') {
+            at = at
+                .get_mut(part)
+                .and_then(toml::Value::as_table_mut)
+                .with_context(|| format!("configs/tiny.toml has no [{table}] table"))?;
+        }
+        at.insert(key.into(), value);
+    }
+    Ok(toml::to_string(&config)?)
+}
+
+/// Mean and sample standard deviation (0 for one value).
+fn mean_spread(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = if values.len() > 1 {
+        values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    (mean, var.sqrt())
+}
+
+pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
+    for (needed, step) in [("data/tiny", "data generate"), ("runs/vqvae", "train vqvae")] {
+        if !root.join(needed).exists() {
+            bail!("{needed} is missing: run `cargo xtask demo` first (its {step} step)");
+        }
+    }
+    let build =
+        cargo().current_dir(root).args(["build", "--release", "-p", "train", "-p", "eval"]).status()?;
+    if !build.success() {
+        bail!("building the binaries failed ({build})");
+    }
+    let base_path = root.join("configs/tiny.toml");
+    let base: Table = std::fs::read_to_string(&base_path)
+        .with_context(|| format!("{}: cannot read", base_path.display()))?
+        .parse()
+        .with_context(|| format!("{}: not TOML", base_path.display()))?;
+    let out = root.join("runs/ablate");
+    let mut rows = Vec::new();
+    for variant in
+        variants().iter().filter(|v| args.only.as_ref().is_none_or(|o| v.name.contains(o.as_str())))
+    {
+        let mut per_seed = Vec::new();
+        for seed in 0..args.seeds {
+            let dir = out.join(dir_name(variant.name)).join(format!("seed-{seed}"));
+            std::fs::create_dir_all(&dir)?;
+            let rel = |p: &str| dir.join(p).to_string_lossy().into_owned();
+            let config = rel("config.toml");
+            std::fs::write(&config, variant_config(&base, variant, seed, args)?)?;
+            let tag = format!("{} seed {seed}", variant.name);
+            let (s1, s2, bundle, eval) = (rel("stage1"), rel("stage2"), rel("bundle"), rel("eval"));
+            if !Path::new(&s1).join("report.json").exists() {
+                run(
+                    root,
+                    &format!("{tag}: stage1"),
+                    &["-p", "train", "--", "stage1", "--config", &config, "--out", &s1],
+                )?;
+            }
+            let last = if variant.stage2 {
+                if !Path::new(&s2).join("report.json").exists() {
+                    let args =
+                        ["-p", "train", "--", "stage2", "--config", &config, "--from", &s1, "--out", &s2];
+                    run(root, &format!("{tag}: stage2"), &args)?;
+                }
+                &s2
+            } else {
+                &s1
+            };
+            if !Path::new(&bundle).join("span_nav.json").exists() {
+                run(
+                    root,
+                    &format!("{tag}: export"),
+                    &["-p", "train", "--", "export", "--from", last, "--out", &bundle],
+                )?;
+            }
+            if !Path::new(&eval).join("report.json").exists() {
+                let args = [
+                    "-p",
+                    "eval",
+                    "--",
+                    "closed-loop",
+                    "--bundle",
+                    &bundle,
+                    "--split",
+                    "test",
+                    "--out",
+                    &eval,
+                ];
+                run(root, &format!("{tag}: eval"), &args)?;
+            }
+            per_seed.push(read_json(&Path::new(&eval).join("report.json"))?["all"].clone());
+        }
+        let column = |key: &str| -> Option<(f64, f64)> {
+            let values: Vec<f64> = per_seed.iter().filter_map(|r| r[key].as_f64()).collect();
+            (!values.is_empty()).then(|| mean_spread(&values))
+        };
+        rows.push((variant.name, column("occupancy_iou"), column("sr"), column("spl"), column("ne")));
+    }
+    let cell = |c: Option<(f64, f64)>| c.map_or("-".to_owned(), |(m, s)| format!("{m:.3} ± {s:.3}"));
+    let mut table = format!(
+        "Ablations on the tiny config, closed loop on the test split, {} seed(s); mean ± sample std over seeds.\n\n\
+         | variant | occupancy IoU | SR | SPL | NE (m) |\n|---|---|---|---|---|\n",
+        args.seeds
+    );
+    for (name, iou, sr, spl, ne) in &rows {
+        table += &format!("| {name} | {} | {} | {} | {} |\n", cell(*iou), cell(*sr), cell(*spl), cell(*ne));
+    }
+    std::fs::write(out.join("table.md"), &table)?;
+    let json_rows: Vec<Value> = rows
+        .iter()
+        .map(|(name, iou, sr, spl, ne)| {
+            let pair = |c: &Option<(f64, f64)>| c.map(|(m, s)| json!({"mean": m, "std": s}));
+            json!({"variant": name, "occupancy_iou": pair(iou), "sr": pair(sr), "spl": pair(spl), "ne": pair(ne)})
+        })
+        .collect();
+    std::fs::write(
+        out.join("table.json"),
+        serde_json::to_string_pretty(&json!({"seeds": args.seeds, "rows": json_rows}))?,
+    )?;
+    println!("\n{table}");
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn base() -> Table {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/tiny.toml");
+        std::fs::read_to_string(path).unwrap().parse().unwrap()
+    }
+
+    #[test]
+    fn a_variant_changes_its_keys_the_seed_and_the_steps_only() {
+        let args = AblateArgs { seeds: 2, stage1_steps: Some(7), stage2_steps: None, only: None };
+        let all = variants();
+        let cot = all.iter().find(|v| v.name == "w/o CoT").unwrap();
+        let config: Table = variant_config(&base(), cot, 1, &args).unwrap().parse().unwrap();
+        assert_eq!(config["seed"].as_integer(), Some(1));
+        assert_eq!(config["span_nav"]["cot"].as_bool(), Some(false));
+        assert_eq!(config["stage1"]["steps"].as_integer(), Some(7));
+        assert_eq!(config["stage2"]["steps"], base()["stage2"]["steps"]);
+        assert_eq!(config["span_nav"]["occupancy"], base()["span_nav"]["occupancy"]);
+        let bad = Variant { name: "bad", changes: vec![("nowhere", "x", 1.into())], stage2: true };
+        let e = variant_config(&base(), &bad, 0, &args).unwrap_err().to_string();
+        assert!(e.contains("[nowhere]"), "{e}");
+    }
+
+    #[test]
+    fn spread_is_the_sample_standard_deviation() {
+        assert_eq!(mean_spread(&[0.5]), (0.5, 0.0));
+        let (m, s) = mean_spread(&[1.0, 2.0, 3.0, 4.0]);
+        assert!((m - 2.5).abs() < 1e-12 && (s - (5.0f64 / 3.0).sqrt()).abs() < 1e-12);
+    }
+}
