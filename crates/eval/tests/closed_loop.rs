@@ -123,33 +123,6 @@ fn a_directory_of_another_run_is_refused() {
     assert_eq!(data.record_every, 5);
 }
 
-/// A word-level tokenizer knowing the prompt's markup (everything else is `[UNK]`).
-fn tokenizer_json() -> String {
-    let specials = ["<|im_start|>", "<|im_end|>", "<|vision_start|>", "<|vision_end|>", "<|image_pad|>"];
-    let added: Vec<serde_json::Value> = specials
-        .iter()
-        .enumerate()
-        .map(|(i, t)| {
-            serde_json::json!({"id": i + 1, "content": t, "single_word": false, "lstrip": false, "rstrip": false,
-                "normalized": false, "special": true})
-        })
-        .collect();
-    let mut vocab = serde_json::Map::new();
-    vocab.insert("[UNK]".into(), 0.into());
-    for (i, t) in specials.iter().enumerate() {
-        vocab.insert((*t).into(), (i + 1).into());
-    }
-    for (i, w) in ["You", "are", "a", "robot", "Task", "go", "to", "the"].iter().enumerate() {
-        vocab.insert((*w).into(), (i + 10).into());
-    }
-    serde_json::json!({
-        "version": "1.0", "truncation": null, "padding": null, "added_tokens": added, "normalizer": null,
-        "pre_tokenizer": {"type": "Whitespace"}, "post_processor": null, "decoder": null,
-        "model": {"type": "WordLevel", "vocab": vocab, "unk_token": "[UNK]"}
-    })
-    .to_string()
-}
-
 #[test]
 fn span_nav_from_a_bundle_runs_in_the_loop_deterministically() {
     use burn::prelude::Device;
@@ -181,7 +154,16 @@ fn span_nav_from_a_bundle_runs_in_the_loop_deterministically() {
     span.action_head.hidden = 32;
     let model = SpanNav::new(&span, &vlm, &vqvae, &device);
     let tokenizer = tmp.path().join("tokenizer.json");
-    std::fs::write(&tokenizer, tokenizer_json()).unwrap();
+    // A word-level tokenizer with the prompt's markup at the tiny VLM's ids.
+    let specials = [
+        ("<|im_start|>", 1),
+        ("<|im_end|>", 2),
+        ("<|vision_start|>", 3),
+        ("<|vision_end|>", 4),
+        ("<|image_pad|>", 5),
+    ];
+    let words = ["You", "are", "a", "robot", "Task", "go", "to", "the"];
+    std::fs::write(&tokenizer, model::qwen3vl::tokenizer::word_level_json(&specials, &words)).unwrap();
     let dir = tmp.path().join("bundle");
     save_bundle(&model, &vqvae, &tokenizer, &dir).unwrap();
     let bundle = load_bundle(&dir, &device).unwrap();

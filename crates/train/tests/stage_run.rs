@@ -196,3 +196,82 @@ fn bad_input_stops_before_any_step() {
         .unwrap_err();
     assert!(format!("{err:#}").contains("stage-1 run") || format!("{err:#}").contains("missing"), "{err:#}");
 }
+
+/// A word-level `tokenizer.json` with Qwen's markup at the ids `vlm_config` gives them.
+fn word_level_tokenizer(vlm_config: &Value) -> String {
+    let id = |key: &str| vlm_config[key].as_u64().unwrap() as u32;
+    let specials = [
+        ("<|im_start|>", 1),
+        ("<|im_end|>", 2),
+        ("<|image_pad|>", id("image_token_id")),
+        ("<|video_pad|>", id("video_token_id")),
+        ("<|vision_start|>", id("vision_start_token_id")),
+        ("<|vision_end|>", id("vision_end_token_id")),
+    ];
+    model::qwen3vl::tokenizer::word_level_json(
+        &specials,
+        &["the", "to", "go", "Navigate", "goal", "m", "left", "right"],
+    )
+}
+
+#[test]
+fn stage1_starts_from_an_hf_qwen3_vl_directory() {
+    let _guard = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    // An HF directory: a small random Qwen3-VL saved by transformers, and a tokenizer.
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/qwen3vl/tied_gqa2");
+    let hf = tmp.path().join("hf");
+    fs::create_dir_all(&hf).unwrap();
+    for file in ["config.json", "model.safetensors"] {
+        fs::copy(fixture.join(file), hf.join(file)).unwrap();
+    }
+    let vlm: Value = serde_json::from_str(&fs::read_to_string(hf.join("config.json")).unwrap()).unwrap();
+    fs::write(hf.join("tokenizer.json"), word_level_tokenizer(&vlm)).unwrap();
+    // The tiny config with the VLM from `hf`, frozen, so that training keeps its weights.
+    let extra = "[stage1.freeze]\nvision = true\nllm = true\n";
+    let config = write_config(tmp.path(), 2, extra);
+    let text = fs::read_to_string(&config).unwrap();
+    let text = text.replace(
+        &format!("[vlm]\nconfig = {:?}\n", vlm_config()),
+        &format!("[vlm]\nconfig = {:?}\nweights = {hf:?}\n", hf.join("config.json")),
+    );
+    assert!(text.contains("weights ="));
+    fs::write(&config, text).unwrap();
+    let s1 = tmp.path().join("s1");
+    let report = run(&args(StageKind::One, Some(config), &s1, None, None, false)).unwrap();
+    assert_eq!(report.steps, 2);
+    assert_eq!(fs::read(s1.join("tokenizer.json")).unwrap(), fs::read(hf.join("tokenizer.json")).unwrap());
+
+    // Every tensor of the checkpoint is in the trained model, unchanged (HF names on export).
+    let device = burn::prelude::Device::flex();
+    let loaded = {
+        use burn::module::Module;
+        let vlm = model::qwen3vl::Qwen3VlConfig::load(&s1.join("vlm.json")).unwrap();
+        let config: train::config::TrainConfig =
+            toml::from_str(&fs::read_to_string(s1.join("config.toml")).unwrap()).unwrap();
+        model::span_nav::SpanNav::new(&config.span_nav, &vlm, &config.vqvae.model, &device)
+            .try_load_file(s1.join("model.bpk"))
+            .unwrap()
+    };
+    let saved = tmp.path().join("saved.safetensors");
+    model::qwen3vl::save::save_weights(&loaded.vlm, &saved).unwrap();
+    let (a, b) = (fs::read(fixture.join("model.safetensors")).unwrap(), fs::read(&saved).unwrap());
+    let (original, trained) = (
+        safetensors::SafeTensors::deserialize(&a).unwrap(),
+        safetensors::SafeTensors::deserialize(&b).unwrap(),
+    );
+    assert!(original.len() > 20);
+    for (name, tensor) in original.tensors() {
+        let mine = trained.tensor(&name).unwrap_or_else(|_| panic!("{name} missing"));
+        assert_eq!(mine.shape(), tensor.shape(), "{name}");
+        let to_f32 = |t: &safetensors::tensor::TensorView| -> Vec<f32> {
+            match t.dtype() {
+                safetensors::Dtype::F32 => {
+                    t.data().chunks(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+                }
+                other => panic!("{name}: {other:?}"),
+            }
+        };
+        assert_eq!(to_f32(&mine), to_f32(&tensor), "{name}");
+    }
+}

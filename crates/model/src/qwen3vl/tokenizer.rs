@@ -53,6 +53,32 @@ impl Tokenizer {
     }
 }
 
+/// A word-level `tokenizer.json` (text split on whitespace and punctuation; `[UNK]`, id 0, for
+/// every word not in `words`, which get the ids from 10 up) whose `specials` (token, id) are added
+/// special tokens. For tests and experiments that need a tokenizer at chosen ids without
+/// training one.
+pub fn word_level_json(specials: &[(&str, u32)], words: &[&str]) -> String {
+    let added: Vec<serde_json::Value> = specials
+        .iter()
+        .map(|(t, id)| {
+            serde_json::json!({"id": id, "content": t, "single_word": false, "lstrip": false, "rstrip": false,
+                "normalized": false, "special": true})
+        })
+        .collect();
+    let mut vocab: serde_json::Map<String, serde_json::Value> =
+        specials.iter().map(|(t, id)| ((*t).to_owned(), (*id).into())).collect();
+    vocab.insert("[UNK]".into(), 0.into());
+    for (i, w) in words.iter().enumerate() {
+        vocab.insert((*w).into(), (i + 10).into());
+    }
+    serde_json::json!({
+        "version": "1.0", "truncation": null, "padding": null, "added_tokens": added, "normalizer": null,
+        "pre_tokenizer": {"type": "Whitespace"}, "post_processor": null, "decoder": null,
+        "model": {"type": "WordLevel", "vocab": vocab, "unk_token": "[UNK]"}
+    })
+    .to_string()
+}
+
 /// The lines of a text file as the `tokenize` example and the fixtures count them: split on
 /// `\n` (a `\r` stays in its line), no line after a final `\n`, none at all in an empty text.
 pub fn text_lines(text: &str) -> Vec<&str> {
