@@ -3,7 +3,9 @@
 //!
 //! Occupancy tensors are `[batch, Z, X, Y]` (height slices as channels), 1 = occupied.
 
+pub mod conv;
 pub mod loss;
 pub mod model;
+pub mod norm;
 pub mod pretrain;
 pub mod quantizer;

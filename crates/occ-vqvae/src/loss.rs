@@ -12,21 +12,37 @@ pub fn bce_with_logits<const D: usize>(logits: Tensor<D>, targets: Tensor<D>) ->
     (activation::softplus(logits.clone(), 1.0) - logits * targets).mean()
 }
 
-/// The Lovász extension's gradient for labels sorted by decreasing error, `[P]`:
+/// The Lovász extension's gradient for labels sorted by decreasing error, along the last axis
+/// (`[P]`, or one row per sample `[N, P]`):
 /// `jaccard_i = 1 − (g − cumsum(gt)_i) / (g + cumsum(1 − gt)_i)` and its discrete derivative.
 /// With no positives it is `[1, 0, …, 0]`; with all positives `[1/P, …]`.
-pub fn lovasz_grad(gt_sorted: Tensor<1>) -> Tensor<1> {
-    let positives = gt_sorted.clone().sum();
-    let intersection = positives.clone() - gt_sorted.clone().cumsum(0);
-    let union = positives + gt_sorted.neg().add_scalar(1.0).cumsum(0);
+pub fn lovasz_grad<const D: usize>(gt_sorted: Tensor<D>) -> Tensor<D> {
+    let last = D - 1;
+    let positives = gt_sorted.clone().sum_dim(last);
+    let intersection = positives.clone() - gt_sorted.clone().cumsum(last);
+    let union = positives + gt_sorted.neg().add_scalar(1.0).cumsum(last);
     let jaccard = intersection.div(union).neg().add_scalar(1.0);
-    let n = jaccard.dims()[0];
+    let n = jaccard.dims()[last];
     if n < 2 {
         return jaccard;
     }
-    let head = jaccard.clone().slice(s![0..1]);
-    let tail = jaccard.clone().slice(s![1..]) - jaccard.narrow(0, 0, n - 1);
-    Tensor::cat(vec![head, tail], 0)
+    let head = jaccard.clone().narrow(last, 0, 1);
+    let tail = jaccard.clone().narrow(last, 1, n - 1) - jaccard.narrow(last, 0, n - 1);
+    Tensor::cat(vec![head, tail], last)
+}
+
+/// The flat binary Lovász hinge of each row of `logits` `[N, P]` against 0/1 `labels` `[N, P]`,
+/// as `[N, 1]`; the rows are sorted together (one sort along the last axis).
+fn lovasz_hinge_rows(logits: Tensor<2>, labels: Tensor<2>) -> Tensor<2> {
+    let [n, p] = logits.dims();
+    if p == 0 {
+        return Tensor::zeros([n, 1], &logits.device());
+    }
+    let signs = labels.clone().mul_scalar(2.0).sub_scalar(1.0);
+    let errors = (logits * signs).neg().add_scalar(1.0);
+    let (sorted, perm) = errors.sort_descending_with_indices(1);
+    let gt_sorted = labels.gather(1, perm);
+    (activation::relu(sorted) * lovasz_grad(gt_sorted).detach()).sum_dim(1)
 }
 
 /// Binary Lovász hinge of flat `logits` `[P]` against 0/1 `labels` `[P]`:
@@ -37,11 +53,7 @@ pub fn lovasz_hinge_flat(logits: Tensor<1>, labels: Tensor<1>) -> Tensor<1> {
     if logits.dims()[0] == 0 {
         return Tensor::zeros([1], &logits.device());
     }
-    let signs = labels.clone().mul_scalar(2.0).sub_scalar(1.0);
-    let errors = (logits * signs).neg().add_scalar(1.0);
-    let (sorted, perm) = errors.sort_descending_with_indices(0);
-    let gt_sorted = labels.gather(0, perm);
-    (activation::relu(sorted) * lovasz_grad(gt_sorted).detach()).sum()
+    lovasz_hinge_rows(logits.unsqueeze(), labels.unsqueeze()).reshape([1])
 }
 
 /// Binary Lovász hinge of `logits` against 0/1 `labels` of shape `[batch, …]`: the mean over
@@ -50,17 +62,8 @@ pub fn lovasz_hinge<const D: usize>(logits: Tensor<D>, labels: Tensor<D>, per_sa
     if !per_sample {
         return lovasz_hinge_flat(logits.flatten(0, D - 1), labels.flatten(0, D - 1));
     }
-    let batch = logits.dims()[0];
-    let flat_logits: Tensor<2> = logits.flatten(1, D - 1);
-    let flat_labels: Tensor<2> = labels.flatten(1, D - 1);
-    let losses: Vec<Tensor<1>> = (0..batch)
-        .map(|b| {
-            let row = |t: &Tensor<2>| t.clone().slice(s![b..b + 1, ..]).flatten(0, 1);
-            lovasz_hinge_flat(row(&flat_logits), row(&flat_labels))
-        })
-        .collect();
-    if losses.is_empty() {
-        return Tensor::zeros([1], &flat_logits.device());
+    if logits.dims()[0] == 0 {
+        return Tensor::zeros([1], &logits.device());
     }
-    Tensor::cat(losses, 0).mean()
+    lovasz_hinge_rows(logits.flatten(1, D - 1), labels.flatten(1, D - 1)).mean()
 }

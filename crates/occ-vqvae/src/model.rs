@@ -3,8 +3,6 @@
 //! stride-2 downsampling) → continuous latent `z [B, C_z, X/f, Y/f]` → vector quantizer →
 //! decoder mirroring the encoder → occupancy logits `[B, Z, X, Y]`. `f = 2^(levels − 1)`.
 
-use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::nn::{GroupNorm, GroupNormConfig, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::activation;
 use burn::tensor::module::interpolate;
@@ -13,6 +11,8 @@ use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use data::config::{Invalid, Validate, require_finite};
 use serde::{Deserialize, Serialize};
 
+use crate::conv::{Conv, ConvConfig};
+use crate::norm::{Norm, NormConfig};
 use crate::quantizer::{Quantized, QuantizerConfig, VectorQuantizer};
 
 /// The architecture; a `[vqvae.model]` table in a training config.
@@ -91,11 +91,8 @@ impl Validate for VqVaeConfig {
     }
 }
 
-fn conv3(c_in: usize, c_out: usize, stride: usize, device: &Device) -> Conv2d {
-    Conv2dConfig::new([c_in, c_out], [3, 3])
-        .with_stride([stride, stride])
-        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-        .init(device)
+fn conv3(c_in: usize, c_out: usize, stride: usize, device: &Device) -> Conv {
+    ConvConfig::new([c_in, c_out], 3).with_stride(stride).with_padding(1).init(device)
 }
 
 fn norm_groups(channels: usize) -> usize {
@@ -103,18 +100,18 @@ fn norm_groups(channels: usize) -> usize {
 }
 
 /// OccWorld's `Normalize`: `C / 4` groups up to 32 channels, then 32 groups; eps 1e-6.
-fn norm(channels: usize, device: &Device) -> GroupNorm {
-    GroupNormConfig::new(norm_groups(channels), channels).with_epsilon(1e-6).init(device)
+fn norm(channels: usize, device: &Device) -> Norm {
+    NormConfig::new(norm_groups(channels), channels).with_epsilon(1e-6).init(device)
 }
 
 /// `x' + conv2(silu(norm2(conv1(silu(norm1(x))))))`, `x'` a 1×1 projection when channels change.
 #[derive(Module, Debug)]
 pub struct ResBlock {
-    norm1: GroupNorm,
-    conv1: Conv2d,
-    norm2: GroupNorm,
-    conv2: Conv2d,
-    shortcut: Option<Conv2d>,
+    norm1: Norm,
+    conv1: Conv,
+    norm2: Norm,
+    conv2: Conv,
+    shortcut: Option<Conv>,
 }
 
 impl ResBlock {
@@ -124,7 +121,7 @@ impl ResBlock {
             conv1: conv3(c_in, c_out, 1, device),
             norm2: norm(c_out, device),
             conv2: conv3(c_out, c_out, 1, device),
-            shortcut: (c_in != c_out).then(|| Conv2dConfig::new([c_in, c_out], [1, 1]).init(device)),
+            shortcut: (c_in != c_out).then(|| ConvConfig::new([c_in, c_out], 1).init(device)),
         }
     }
 
@@ -140,23 +137,23 @@ impl ResBlock {
 
 #[derive(Module, Debug)]
 pub struct Encoder {
-    stem: Conv2d,
+    stem: Conv,
     /// Per level: its ResNet blocks and, except at the last level, a stride-2 conv.
-    levels: Vec<(Vec<ResBlock>, Option<Conv2d>)>,
+    levels: Vec<(Vec<ResBlock>, Option<Conv>)>,
     mid: ResBlock,
-    norm_out: GroupNorm,
-    conv_out: Conv2d,
+    norm_out: Norm,
+    conv_out: Conv,
 }
 
 #[derive(Module, Debug)]
 pub struct Decoder {
-    conv_in: Conv2d,
+    conv_in: Conv,
     mid: ResBlock,
     /// Per level, coarsest first: its ResNet blocks and, except at the finest level, a 3×3
     /// conv after ×2 nearest upsampling.
-    levels: Vec<(Vec<ResBlock>, Option<Conv2d>)>,
-    norm_out: GroupNorm,
-    conv_out: Conv2d,
+    levels: Vec<(Vec<ResBlock>, Option<Conv>)>,
+    norm_out: Norm,
+    conv_out: Conv,
     /// `[X, Y]` at each level, finest first.
     #[module(skip)]
     sizes: Vec<[usize; 2]>,

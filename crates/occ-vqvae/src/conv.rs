@@ -1,0 +1,72 @@
+//! Square-kernel 2-D convolution whose 1×1 case is a matmul.
+//!
+//! burn derives a convolution's weight gradient as a second convolution whose kernel is the
+//! whole output gradient (`[C_out, B, H, W]`); on the `flex` CPU backend that costs several
+//! forward passes, and for a 1×1 kernel, where the forward pass is a plain matmul, more than ten
+//! (`benches/layers.rs`). A 1×1 convolution is written here as `weight [1, C_out, C_in] @ x [B, C_in,
+//! H·W]`, so its forward pass and both gradients are matmuls; larger kernels go to burn's
+//! `conv2d`. Parameters are those of `Conv2d` (`weight [C_out, C_in, k, k]`, `bias [C_out]`), drawn
+//! the same way and under the same names, so saved weights keep their paths.
+
+use burn::module::Param;
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::Conv2dConfig;
+use burn::prelude::*;
+use burn::tensor::module::conv2d;
+use burn::tensor::ops::ConvOptions;
+
+/// A `k × k` convolution with stride `s` and zero padding `p` on every side, with a bias.
+#[derive(Config, Debug)]
+pub struct ConvConfig {
+    /// `[C_in, C_out]`.
+    pub channels: [usize; 2],
+    /// `k`.
+    pub kernel: usize,
+    #[config(default = 1)]
+    pub stride: usize,
+    #[config(default = 0)]
+    pub padding: usize,
+}
+
+/// See [`ConvConfig`]; `[B, C_in, H, W]` → `[B, C_out, (H + 2p − k) / s + 1, (W + 2p − k) / s + 1]`.
+#[derive(Module, Debug)]
+pub struct Conv {
+    /// `[C_out, C_in, k, k]`.
+    pub weight: Param<Tensor<4>>,
+    /// `[C_out]`.
+    pub bias: Option<Param<Tensor<1>>>,
+    stride: usize,
+    padding: usize,
+}
+
+impl ConvConfig {
+    /// Parameters drawn exactly as `Conv2d`'s (its initializer, fan-in and fan-out).
+    pub fn init(&self, device: &Device) -> Conv {
+        let (k, p) = (self.kernel, self.padding);
+        let reference = Conv2dConfig::new(self.channels, [k, k])
+            .with_stride([self.stride, self.stride])
+            .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+            .init(device);
+        Conv { weight: reference.weight, bias: reference.bias, stride: self.stride, padding: p }
+    }
+}
+
+impl Conv {
+    /// `[B, C_in, H, W]` → `[B, C_out, H_out, W_out]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let [c_out, c_in, k, _] = self.weight.dims();
+        let (s, p) = (self.stride, self.padding);
+        let bias = self.bias.as_ref().map(|bias| bias.val());
+        if k > 1 || s > 1 || p > 0 {
+            return conv2d(x, self.weight.val(), bias, ConvOptions::new([s, s], [p, p], [1, 1], 1));
+        }
+        let [b, c, h, w] = x.dims();
+        assert_eq!(c, c_in, "the convolution expects {c_in} input channels, got {c}");
+        let y = self.weight.val().reshape([1, c_out, c_in]).matmul(x.reshape([b, c, h * w]));
+        let y = match bias {
+            Some(bias) => y + bias.reshape([1, c_out, 1]),
+            None => y,
+        };
+        y.reshape([b, c_out, h, w])
+    }
+}

@@ -1,0 +1,136 @@
+//! The model's own layers against burn's: `Conv` against `Conv2d` and `Norm` against `GroupNorm`,
+//! forward values and every gradient (input, weight, bias / γ, β), on odd sizes.
+
+use burn::module::Param;
+use burn::nn::conv::Conv2d;
+use burn::nn::{GroupNorm, PaddingConfig2d};
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use occ_vqvae::conv::ConvConfig;
+use occ_vqvae::norm::NormConfig;
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+}
+
+/// `max |a − b| / max(1, max |b|)`.
+fn assert_close<const D: usize>(what: &str, a: Tensor<D>, b: Tensor<D>, tolerance: f32) {
+    assert_eq!(a.dims(), b.dims(), "{what}: shapes");
+    let (a, b) = (values(a), values(b));
+    let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+    let error = a.iter().zip(&b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+    assert!(error <= tolerance * scale, "{what}: max difference {error} (scale {scale})");
+}
+
+/// `Σ y ⊙ r` for a fixed `r` of `y`'s shape, so every output element gets its own gradient.
+fn weighted_sum(y: Tensor<4>, r: &Tensor<4>) -> Tensor<1> {
+    (y * r.clone()).sum()
+}
+
+#[test]
+fn conv_equals_burn_conv2d_forward_and_gradients() {
+    let device = Device::flex().autodiff();
+    // (C_in, C_out, k, stride, padding, H, W): the 1×1 matmul path and burn's conv2d path.
+    let cases = [(5, 3, 1, 1, 0, 7, 5), (6, 4, 1, 1, 0, 1, 9), (3, 5, 3, 1, 1, 7, 5), (4, 6, 3, 2, 1, 7, 5)];
+    for (i, (c_in, c_out, k, s, p, h, w)) in cases.into_iter().enumerate() {
+        let what = format!("case {i} ({c_in}→{c_out}, {k}×{k}, stride {s}, pad {p}, {h}×{w})");
+        let ours = ConvConfig::new([c_in, c_out], k).with_stride(s).with_padding(p).init(&device);
+        assert_eq!(ours.weight.dims(), [c_out, c_in, k, k]);
+        assert_eq!(ours.bias.as_ref().map(|b| b.dims()), Some([c_out]));
+        let reference = Conv2d {
+            weight: ours.weight.clone(),
+            bias: ours.bias.clone(),
+            stride: [s, s],
+            kernel_size: [k, k],
+            dilation: [1, 1],
+            groups: 1,
+            padding: PaddingConfig2d::Explicit(p, p, p, p),
+        };
+        let x = Tensor::<4>::random([2, c_in, h, w], Distribution::Uniform(-1.0, 1.0), &device);
+        assert_close(
+            &format!("{what}: forward"),
+            ours.forward(x.clone()),
+            reference.forward(x.clone()),
+            1e-5,
+        );
+
+        let x_ours = x.clone().require_grad();
+        let x_ref = x.require_grad();
+        let y = ours.forward(x_ours.clone());
+        let r = Tensor::random(y.dims(), Distribution::Uniform(-1.0, 1.0), &device);
+        let grads = weighted_sum(y, &r).backward();
+        let grads_ref = weighted_sum(reference.forward(x_ref.clone()), &r).backward();
+        assert_close(
+            &format!("{what}: ∂x"),
+            x_ours.grad(&grads).unwrap(),
+            x_ref.grad(&grads_ref).unwrap(),
+            1e-5,
+        );
+        let weight = ours.weight.val();
+        assert_close(
+            &format!("{what}: ∂weight"),
+            weight.grad(&grads).unwrap(),
+            weight.grad(&grads_ref).unwrap(),
+            1e-5,
+        );
+        let bias = ours.bias.as_ref().unwrap().val();
+        assert_close(
+            &format!("{what}: ∂bias"),
+            bias.grad(&grads).unwrap(),
+            bias.grad(&grads_ref).unwrap(),
+            1e-5,
+        );
+    }
+}
+
+#[test]
+fn norm_equals_burn_group_norm_forward_and_gradients() {
+    let device = Device::flex().autodiff();
+    // (groups, channels, H, W, input offset): the offset checks E[x²] − E[x]² away from zero mean.
+    let cases = [(2, 8, 7, 5, 0.0), (4, 4, 3, 9, 0.0), (3, 6, 5, 5, 4.0)];
+    for (i, (groups, c, h, w, offset)) in cases.into_iter().enumerate() {
+        let what = format!("case {i} ({groups} groups of {c} channels, {h}×{w}, offset {offset})");
+        let mut ours = NormConfig::new(groups, c).with_epsilon(1e-6).init(&device);
+        assert_eq!(values(ours.gamma.val()), vec![1.0; c], "{what}: γ starts at 1");
+        assert_eq!(values(ours.beta.val()), vec![0.0; c], "{what}: β starts at 0");
+        // Non-trivial γ and β, so the affine part is checked too.
+        ours.gamma = Param::from_tensor(Tensor::random([c], Distribution::Uniform(0.5, 1.5), &device));
+        ours.beta = Param::from_tensor(Tensor::random([c], Distribution::Uniform(-1.0, 1.0), &device));
+        let reference = GroupNorm {
+            gamma: Some(ours.gamma.clone()),
+            beta: Some(ours.beta.clone()),
+            num_groups: groups,
+            num_channels: c,
+            epsilon: 1e-6,
+            affine: true,
+        };
+        let x = Tensor::<4>::random([2, c, h, w], Distribution::Normal(offset, 1.5), &device);
+        assert_close(
+            &format!("{what}: forward"),
+            ours.forward(x.clone()),
+            reference.forward(x.clone()),
+            1e-5,
+        );
+
+        let x_ours = x.clone().require_grad();
+        let x_ref = x.require_grad();
+        let y = ours.forward(x_ours.clone());
+        let r = Tensor::random(y.dims(), Distribution::Uniform(-1.0, 1.0), &device);
+        let grads = weighted_sum(y, &r).backward();
+        let grads_ref = weighted_sum(reference.forward(x_ref.clone()), &r).backward();
+        assert_close(
+            &format!("{what}: ∂x"),
+            x_ours.grad(&grads).unwrap(),
+            x_ref.grad(&grads_ref).unwrap(),
+            1e-5,
+        );
+        for (name, param) in [("γ", ours.gamma.val()), ("β", ours.beta.val())] {
+            assert_close(
+                &format!("{what}: ∂{name}"),
+                param.grad(&grads).unwrap(),
+                param.grad(&grads_ref).unwrap(),
+                1e-5,
+            );
+        }
+    }
+}
