@@ -13,7 +13,7 @@ use anyhow::{Context, Result, bail};
 use serde_json::{Value, json};
 use toml::Table;
 
-use crate::cargo;
+use crate::{build_release, run_binary};
 
 /// A variant: its name and its changes to the tiny config, as (table path, key, value).
 struct Variant {
@@ -58,8 +58,8 @@ pub struct AblateArgs {
     /// Stage step counts instead of the tiny config's (quicker, rougher tables).
     pub stage1_steps: Option<i64>,
     pub stage2_steps: Option<i64>,
-    /// Only the variants whose name contains this.
-    pub only: Option<String>,
+    /// Only the variants whose name contains one of these (all when empty).
+    pub only: Vec<String>,
 }
 
 fn dir_name(name: &str) -> String {
@@ -68,7 +68,7 @@ fn dir_name(name: &str) -> String {
 
 fn run(root: &Path, step: &str, args: &[&str]) -> Result<()> {
     println!("== {step}");
-    let status = cargo().current_dir(root).args(["run", "--release", "-q"]).args(args).status()?;
+    let status = run_binary(root, args)?;
     if !status.success() {
         bail!("{step} failed ({status})");
     }
@@ -122,11 +122,8 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
             bail!("{needed} is missing: run `cargo xtask demo` first (its {step} step)");
         }
     }
-    let build =
-        cargo().current_dir(root).args(["build", "--release", "-p", "train", "-p", "eval"]).status()?;
-    if !build.success() {
-        bail!("building the binaries failed ({build})");
-    }
+    // The demo's set, so that the demo's build is reused.
+    build_release(root, &["data", "train", "eval"])?;
     let base_path = root.join("configs/tiny.toml");
     let base: Table = std::fs::read_to_string(&base_path)
         .with_context(|| format!("{}: cannot read", base_path.display()))?
@@ -134,8 +131,9 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
         .with_context(|| format!("{}: not TOML", base_path.display()))?;
     let out = root.join("runs/ablate");
     let mut rows = Vec::new();
-    for variant in
-        variants().iter().filter(|v| args.only.as_ref().is_none_or(|o| v.name.contains(o.as_str())))
+    for variant in variants()
+        .iter()
+        .filter(|v| args.only.is_empty() || args.only.iter().any(|o| v.name.contains(o.as_str())))
     {
         let mut per_seed = Vec::new();
         for seed in 0..args.seeds {
@@ -150,13 +148,12 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
                 run(
                     root,
                     &format!("{tag}: stage1"),
-                    &["-p", "train", "--", "stage1", "--config", &config, "--out", &s1],
+                    &["train", "stage1", "--config", &config, "--out", &s1],
                 )?;
             }
             let last = if variant.stage2 {
                 if !Path::new(&s2).join("report.json").exists() {
-                    let args =
-                        ["-p", "train", "--", "stage2", "--config", &config, "--from", &s1, "--out", &s2];
+                    let args = ["train", "stage2", "--config", &config, "--from", &s1, "--out", &s2];
                     run(root, &format!("{tag}: stage2"), &args)?;
                 }
                 &s2
@@ -164,25 +161,10 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
                 &s1
             };
             if !Path::new(&bundle).join("span_nav.json").exists() {
-                run(
-                    root,
-                    &format!("{tag}: export"),
-                    &["-p", "train", "--", "export", "--from", last, "--out", &bundle],
-                )?;
+                run(root, &format!("{tag}: export"), &["train", "export", "--from", last, "--out", &bundle])?;
             }
             if !Path::new(&eval).join("report.json").exists() {
-                let args = [
-                    "-p",
-                    "eval",
-                    "--",
-                    "closed-loop",
-                    "--bundle",
-                    &bundle,
-                    "--split",
-                    "test",
-                    "--out",
-                    &eval,
-                ];
+                let args = ["eval", "closed-loop", "--bundle", &bundle, "--split", "test", "--out", &eval];
                 run(root, &format!("{tag}: eval"), &args)?;
             }
             per_seed.push(read_json(&Path::new(&eval).join("report.json"))?["all"].clone());
@@ -229,7 +211,7 @@ mod tests {
 
     #[test]
     fn a_variant_changes_its_keys_the_seed_and_the_steps_only() {
-        let args = AblateArgs { seeds: 2, stage1_steps: Some(7), stage2_steps: None, only: None };
+        let args = AblateArgs { seeds: 2, stage1_steps: Some(7), stage2_steps: None, only: vec![] };
         let all = variants();
         let cot = all.iter().find(|v| v.name == "w/o CoT").unwrap();
         let config: Table = variant_config(&base(), cot, 1, &args).unwrap().parse().unwrap();

@@ -10,7 +10,7 @@
 //!   `runs/stage1`, `runs/stage2`, `bundle`, `runs/eval-*`), then one summary read from the
 //!   runs' `report.json`. A step whose output already exists is skipped; `--fresh` removes them
 //!   first.
-//! * `cargo xtask ablate [--seeds K] [--stage1-steps N] [--stage2-steps N] [--only NAME]`: the
+//! * `cargo xtask ablate [--seeds K] [--stage1-steps N] [--stage2-steps N] [--only NAME,...]`: the
 //!   paper's ablation variants on the tiny config (see `ablate`), after the demo.
 
 mod ablate;
@@ -54,9 +54,9 @@ enum Task {
         /// Stage-2 steps instead of the tiny config's.
         #[arg(long)]
         stage2_steps: Option<i64>,
-        /// Only the variants whose name contains this (`cot`, `tokens`, ...).
-        #[arg(long)]
-        only: Option<String>,
+        /// Only the variants whose name contains one of these (`--only full,CoT,occupancy`).
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
     },
 }
 
@@ -82,25 +82,23 @@ const DEMO: [DemoStep; 8] = [
     DemoStep {
         name: "data generate",
         output: "data/tiny",
-        args: &["-p", "data", "--", "generate", "--config", "configs/data/tiny.toml", "--out", "data/tiny"],
+        args: &["data", "generate", "--config", "configs/data/tiny.toml", "--out", "data/tiny"],
     },
     DemoStep {
         name: "train vqvae",
         output: "runs/vqvae",
-        args: &["-p", "train", "--", "vqvae", "--config", "configs/tiny.toml", "--out", "runs/vqvae"],
+        args: &["train", "vqvae", "--config", "configs/tiny.toml", "--out", "runs/vqvae"],
     },
     DemoStep {
         name: "train stage1",
         output: "runs/stage1",
-        args: &["-p", "train", "--", "stage1", "--config", "configs/tiny.toml", "--out", "runs/stage1"],
+        args: &["train", "stage1", "--config", "configs/tiny.toml", "--out", "runs/stage1"],
     },
     DemoStep {
         name: "train stage2",
         output: "runs/stage2",
         args: &[
-            "-p",
             "train",
-            "--",
             "stage2",
             "--config",
             "configs/tiny.toml",
@@ -113,15 +111,13 @@ const DEMO: [DemoStep; 8] = [
     DemoStep {
         name: "train export",
         output: "bundle",
-        args: &["-p", "train", "--", "export", "--from", "runs/stage2", "--out", "bundle"],
+        args: &["train", "export", "--from", "runs/stage2", "--out", "bundle"],
     },
     DemoStep {
         name: "eval span-nav",
         output: "runs/eval-span-nav",
         args: &[
-            "-p",
             "eval",
-            "--",
             "closed-loop",
             "--bundle",
             "bundle",
@@ -134,12 +130,12 @@ const DEMO: [DemoStep; 8] = [
     DemoStep {
         name: "eval privileged",
         output: "runs/eval-privileged",
-        args: &["-p", "eval", "--", "closed-loop", "--policy", "privileged", "--out", "runs/eval-privileged"],
+        args: &["eval", "closed-loop", "--policy", "privileged", "--out", "runs/eval-privileged"],
     },
     DemoStep {
         name: "eval straight",
         output: "runs/eval-straight",
-        args: &["-p", "eval", "--", "closed-loop", "--policy", "straight", "--out", "runs/eval-straight"],
+        args: &["eval", "closed-loop", "--policy", "straight", "--out", "runs/eval-straight"],
     },
 ];
 
@@ -152,13 +148,7 @@ const EVAL_RUNS: [(&str, &str); 3] = [
 
 fn demo(fresh: bool) -> Result<()> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let build = cargo()
-        .current_dir(&root)
-        .args(["build", "--release", "-p", "data", "-p", "train", "-p", "eval"])
-        .status()?;
-    if !build.success() {
-        bail!("building the demo's binaries failed ({build})");
-    }
+    build_release(&root, &["data", "train", "eval"])?;
     let mut timings = Vec::new();
     for step in &DEMO {
         let output = root.join(step.output);
@@ -173,7 +163,7 @@ fn demo(fresh: bool) -> Result<()> {
         }
         println!("== {}", step.name);
         let started = std::time::Instant::now();
-        let status = cargo().current_dir(&root).args(["run", "--release", "-q"]).args(step.args).status()?;
+        let status = run_binary(&root, step.args)?;
         if !status.success() {
             bail!("{} failed ({status})", step.name);
         }
@@ -230,6 +220,34 @@ fn demo(fresh: bool) -> Result<()> {
         println!("{name:<18} {:>8} {}", all["episodes"].as_u64().unwrap_or(0), cells.join(" "));
     }
     Ok(())
+}
+
+/// Builds the workspace binaries `packages` (each package's binary has its name) in release
+/// mode, in one cargo invocation so that they share one feature resolution.
+fn build_release(root: &Path, packages: &[&str]) -> Result<()> {
+    let mut command = cargo();
+    command.current_dir(root).args(["build", "--release"]);
+    for p in packages {
+        command.args(["-p", p]);
+    }
+    let status = command.status()?;
+    if !status.success() {
+        bail!("building {} failed ({status})", packages.join(", "));
+    }
+    Ok(())
+}
+
+/// Runs the release binary `args[0]` (built by [`build_release`]) with the rest of `args`, in
+/// `root`. Running it directly rather than through `cargo run -p` keeps cargo from resolving
+/// features for that package alone and rebuilding it.
+fn run_binary(root: &Path, args: &[&str]) -> Result<std::process::ExitStatus> {
+    let (name, rest) = args.split_first().context("a command line names its binary")?;
+    let binary = target_dir()?.join("release").join(name);
+    Command::new(&binary)
+        .current_dir(root)
+        .args(rest)
+        .status()
+        .with_context(|| format!("{}: cannot run", binary.display()))
 }
 
 fn cargo() -> Command {
