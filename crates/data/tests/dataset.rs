@@ -94,7 +94,8 @@ fn write(dir: &Path, episodes: usize, steps: usize, shard: u64) -> (Vec<EpisodeR
             split: if e % 3 == 2 { "test".into() } else { "train".into() },
             task: [TaskKind::PointGoal, TaskKind::Vln, TaskKind::Urban][e % 3],
             instruction: format!("walk {e} metres forward and stop by the door"),
-            goal: (e % 2 == 0).then_some([e as f64, 1.0]),
+            // Point-goal and urban episodes need a goal; VLN ones have one on even `e` only.
+            goal: (e % 3 != 1 || e % 2 == 0).then_some([e as f64, 1.0]),
             steps: records,
         };
         writer.add_episode(&episode).unwrap();
@@ -316,7 +317,7 @@ fn nan_in_a_trajectory() {
         split: "train".into(),
         task: TaskKind::PointGoal,
         instruction: "go".into(),
-        goal: None,
+        goal: Some([1.0, 0.0]),
         steps: vec![step],
     };
     let err = writer.add_episode(&episode).unwrap_err().to_string();
@@ -327,6 +328,20 @@ fn nan_in_a_trajectory() {
         t.replacen("\"trajectory\":[[0.25,", "\"trajectory\":[[null,", 1)
     });
     assert_contains(&episode_error(&dir), &["episodes.jsonl", "line 1", "malformed record", "null"]);
+}
+
+#[test]
+fn goal_conditioned_episode_without_goal() {
+    let (_tmp, dir) = fixture();
+    rewrite(&dir.join("episodes.jsonl"), |t| {
+        let first = t.lines().next().unwrap();
+        assert!(first.contains("\"task\":\"pointgoal\"") && first.contains("\"goal\":[0.0,1.0],"), "{first}");
+        t.replacen("\"goal\":[0.0,1.0],", "", 1)
+    });
+    assert_contains(
+        &episode_error(&dir),
+        &["episodes.jsonl", "line 1", "episode ep-000", "task \"pointgoal\" needs a `goal`"],
+    );
 }
 
 #[test]

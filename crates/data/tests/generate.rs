@@ -125,12 +125,16 @@ fn generated_data_is_valid_split_by_scene_and_collision_free() {
         if e.task == TaskKind::PointGoal {
             assert!(e.instruction.contains(" m") || e.instruction.contains("metres"));
         }
-        // The episode ends at its goal.
-        let last = e.steps.last().unwrap().pose;
+        // The episode ends at its goal, with a stop: the last step's waypoints are where it stands.
+        let last = e.steps.last().unwrap();
         let goal = e.goal.unwrap();
-        let tail = e.steps.last().unwrap().trajectory.to_world(&last);
-        let end = tail.last().unwrap();
-        assert!((end.x - goal[0]).hypot(end.y - goal[1]) <= config.planner.episode.goal_tolerance + 1e-6);
+        assert!(
+            (last.pose.x - goal[0]).hypot(last.pose.y - goal[1])
+                <= config.planner.episode.goal_tolerance + 1e-6
+        );
+        for w in &last.trajectory.waypoints {
+            assert!(w.x.hypot(w.y) < 1e-9, "{}: the last step's label is a stop: {w:?}", e.episode_id);
+        }
     }
     // Occupancy labels come back and are not empty.
     let sample = episodes[0].steps[0].occupancy.unwrap();

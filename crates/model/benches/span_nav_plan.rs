@@ -94,13 +94,14 @@ fn plan(c: &mut Criterion) {
             let config = SpanNavConfig { spatial_tokens: n, ..SpanNavConfig::default() };
             let model = SpanNav::new(&config, &vlm, &vqvae, &device);
             let prompt: Vec<u32> = (0..40).collect();
-            let mut session = PlannerSession::new(&model, prompt, vec![41, 42], 0);
+            let mut session = PlannerSession::new(&model, prompt, 0);
+            let suffix = [41, 42];
             for k in 0..10 {
-                session.step(&frame(shape.image, shape.patch, k, &device)).expect("plans");
+                session.step(&frame(shape.image, shape.patch, k, &device), &suffix).expect("plans");
             }
             let next = frame(shape.image, shape.patch, 99, &device);
             group.bench_function(format!("{}_n{n}", shape.name), |b| {
-                b.iter(|| black_box(session.step(&next).expect("plans").trajectory))
+                b.iter(|| black_box(session.step(&next, &suffix).expect("plans").trajectory))
             });
         }
     }

@@ -271,8 +271,9 @@ fn the_planner_session_keeps_history_and_replays_deterministically() {
     let device = Device::flex();
     let model = build(&config(), &device);
     let episode = |seed: u64| {
-        let mut session = PlannerSession::new(&model, vec![1, 2], vec![3], seed);
-        let plans: Vec<_> = (0..4).map(|k| session.step(&images(2, k as f64, &device)).unwrap()).collect();
+        let mut session = PlannerSession::new(&model, vec![1, 2], seed);
+        let plans: Vec<_> =
+            (0..4).map(|k| session.step(&images(2, k as f64, &device), &[3]).unwrap()).collect();
         assert_eq!(session.steps(), 4);
         plans
     };
@@ -283,13 +284,19 @@ fn the_planner_session_keeps_history_and_replays_deterministically() {
         assert_eq!(pa.occupancy_logits.as_ref().unwrap().dims(), [4, 16, 12]);
     }
     // The history matters: the same last frame after different histories plans differently.
-    let mut other = PlannerSession::new(&model, vec![1, 2], vec![3], 9);
+    let mut other = PlannerSession::new(&model, vec![1, 2], 9);
     for k in [7, 8, 2] {
-        other.step(&images(2, k as f64, &device)).unwrap();
+        other.step(&images(2, k as f64, &device), &[3]).unwrap();
     }
-    let last = other.step(&images(2, 3.0, &device)).unwrap();
+    let last = other.step(&images(2, 3.0, &device), &[3]).unwrap();
     assert_ne!(last.trajectory, a[3].trajectory);
-    let err = PlannerSession::new(&model, vec![1], vec![], 0).step(&images(1, 0.0, &device)).unwrap_err();
+    // So does the step's suffix (where a goal-conditioned task restates its goal).
+    let mut restated = PlannerSession::new(&model, vec![1, 2], 9);
+    let plans: Vec<_> =
+        (0..4).map(|k| restated.step(&images(2, k as f64, &device), &[3, 5]).unwrap()).collect();
+    assert_eq!(plans[0].trajectory.len(), 4);
+    assert_ne!(plans[3].trajectory, a[3].trajectory);
+    let err = PlannerSession::new(&model, vec![1], 0).step(&images(1, 0.0, &device), &[]).unwrap_err();
     assert!(err.0.contains("one image per camera"), "{err}");
 }
 

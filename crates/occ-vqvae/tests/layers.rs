@@ -5,7 +5,7 @@ use burn::module::Param;
 use burn::nn::conv::Conv2d;
 use burn::nn::{GroupNorm, PaddingConfig2d};
 use burn::prelude::*;
-use burn::tensor::Distribution;
+use burn::tensor::{Distribution, Gradients};
 use occ_vqvae::conv::ConvConfig;
 use occ_vqvae::norm::NormConfig;
 
@@ -25,6 +25,31 @@ fn assert_close<const D: usize>(what: &str, a: Tensor<D>, b: Tensor<D>, toleranc
 /// `Σ y ⊙ r` for a fixed `r` of `y`'s shape, so every output element gets its own gradient.
 fn weighted_sum(y: Tensor<4>, r: &Tensor<4>) -> Tensor<1> {
     (y * r.clone()).sum()
+}
+
+/// Checks `ours` against `reference` on `x`: the forward values and `∂x` of `Σ y ⊙ r` (a random
+/// `r`), to a relative 1e-5. Returns both backward passes' gradients, ours first, for the
+/// parameters' checks.
+fn compare_forward_and_input_gradient(
+    what: &str,
+    x: Tensor<4>,
+    ours: impl Fn(Tensor<4>) -> Tensor<4>,
+    reference: impl Fn(Tensor<4>) -> Tensor<4>,
+) -> (Gradients, Gradients) {
+    assert_close(&format!("{what}: forward"), ours(x.clone()), reference(x.clone()), 1e-5);
+    let x_ours = x.clone().require_grad();
+    let x_ref = x.require_grad();
+    let y = ours(x_ours.clone());
+    let r = Tensor::random(y.dims(), Distribution::Uniform(-1.0, 1.0), &y.device());
+    let grads = weighted_sum(y, &r).backward();
+    let grads_ref = weighted_sum(reference(x_ref.clone()), &r).backward();
+    assert_close(&format!("{what}: ∂x"), x_ours.grad(&grads).unwrap(), x_ref.grad(&grads_ref).unwrap(), 1e-5);
+    (grads, grads_ref)
+}
+
+/// The same parameter's gradient in both backward passes, to a relative 1e-5.
+fn assert_same_gradient<const D: usize>(what: &str, param: Tensor<D>, grads: &(Gradients, Gradients)) {
+    assert_close(what, param.grad(&grads.0).unwrap(), param.grad(&grads.1).unwrap(), 1e-5);
 }
 
 #[test]
@@ -47,39 +72,10 @@ fn conv_equals_burn_conv2d_forward_and_gradients() {
             padding: PaddingConfig2d::Explicit(p, p, p, p),
         };
         let x = Tensor::<4>::random([2, c_in, h, w], Distribution::Uniform(-1.0, 1.0), &device);
-        assert_close(
-            &format!("{what}: forward"),
-            ours.forward(x.clone()),
-            reference.forward(x.clone()),
-            1e-5,
-        );
-
-        let x_ours = x.clone().require_grad();
-        let x_ref = x.require_grad();
-        let y = ours.forward(x_ours.clone());
-        let r = Tensor::random(y.dims(), Distribution::Uniform(-1.0, 1.0), &device);
-        let grads = weighted_sum(y, &r).backward();
-        let grads_ref = weighted_sum(reference.forward(x_ref.clone()), &r).backward();
-        assert_close(
-            &format!("{what}: ∂x"),
-            x_ours.grad(&grads).unwrap(),
-            x_ref.grad(&grads_ref).unwrap(),
-            1e-5,
-        );
-        let weight = ours.weight.val();
-        assert_close(
-            &format!("{what}: ∂weight"),
-            weight.grad(&grads).unwrap(),
-            weight.grad(&grads_ref).unwrap(),
-            1e-5,
-        );
-        let bias = ours.bias.as_ref().unwrap().val();
-        assert_close(
-            &format!("{what}: ∂bias"),
-            bias.grad(&grads).unwrap(),
-            bias.grad(&grads_ref).unwrap(),
-            1e-5,
-        );
+        let grads =
+            compare_forward_and_input_gradient(&what, x, |x| ours.forward(x), |x| reference.forward(x));
+        assert_same_gradient(&format!("{what}: ∂weight"), ours.weight.val(), &grads);
+        assert_same_gradient(&format!("{what}: ∂bias"), ours.bias.as_ref().unwrap().val(), &grads);
     }
 }
 
@@ -105,32 +101,10 @@ fn norm_equals_burn_group_norm_forward_and_gradients() {
             affine: true,
         };
         let x = Tensor::<4>::random([2, c, h, w], Distribution::Normal(offset, 1.5), &device);
-        assert_close(
-            &format!("{what}: forward"),
-            ours.forward(x.clone()),
-            reference.forward(x.clone()),
-            1e-5,
-        );
-
-        let x_ours = x.clone().require_grad();
-        let x_ref = x.require_grad();
-        let y = ours.forward(x_ours.clone());
-        let r = Tensor::random(y.dims(), Distribution::Uniform(-1.0, 1.0), &device);
-        let grads = weighted_sum(y, &r).backward();
-        let grads_ref = weighted_sum(reference.forward(x_ref.clone()), &r).backward();
-        assert_close(
-            &format!("{what}: ∂x"),
-            x_ours.grad(&grads).unwrap(),
-            x_ref.grad(&grads_ref).unwrap(),
-            1e-5,
-        );
+        let grads =
+            compare_forward_and_input_gradient(&what, x, |x| ours.forward(x), |x| reference.forward(x));
         for (name, param) in [("γ", ours.gamma.val()), ("β", ours.beta.val())] {
-            assert_close(
-                &format!("{what}: ∂{name}"),
-                param.grad(&grads).unwrap(),
-                param.grad(&grads_ref).unwrap(),
-                1e-5,
-            );
+            assert_same_gradient(&format!("{what}: ∂{name}"), param, &grads);
         }
     }
 }

@@ -129,7 +129,7 @@ fn both_stages_keep_the_contract_and_every_loss_falls() {
     };
     let plan = |m: &model::span_nav::SpanNav| {
         let views = frame(&burn::prelude::Device::flex());
-        model::span_nav::PlannerSession::new(m, vec![1, 2, 3], vec![4], 0).step(&views).unwrap().trajectory
+        model::span_nav::PlannerSession::new(m, vec![1, 2, 3], 0).step(&views, &[4]).unwrap().trajectory
     };
     let (a, b) = (plan(&loaded.model), plan(&trained));
     assert_eq!(a.len(), 8);
@@ -140,9 +140,9 @@ fn both_stages_keep_the_contract_and_every_loss_falls() {
     }
     // Raw camera frames through the bundle's processor, as a robot would send them.
     let camera = image::RgbImage::from_fn(16, 16, |x, y| image::Rgb([(x * 16) as u8, (y * 16) as u8, 128]));
-    let mut session = model::span_nav::PlannerSession::new(&loaded.model, vec![1, 2], vec![3], 0);
+    let mut session = model::span_nav::PlannerSession::new(&loaded.model, vec![1, 2], 0);
     for _ in 0..3 {
-        let plan = session.step_images(std::slice::from_ref(&camera), &loaded.processor).unwrap();
+        let plan = session.step_images(std::slice::from_ref(&camera), &[3], &loaded.processor).unwrap();
         assert_eq!(plan.occupancy_logits.unwrap().dims(), [4, 30, 20]);
     }
     assert!(train::span::export(&s1, &bundle).is_err(), "an existing bundle is not overwritten");

@@ -20,6 +20,14 @@ pub enum TaskKind {
     Urban,
 }
 
+impl TaskKind {
+    /// Whether the task is to reach a known position (point goal, urban), so that its goal can be
+    /// restated in the robot's frame at every step; a VLN route is known only from its words.
+    pub fn is_goal_conditioned(self) -> bool {
+        matches!(self, Self::PointGoal | Self::Urban)
+    }
+}
+
 /// One control step of an episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -49,7 +57,8 @@ pub struct EpisodeRecord {
     pub split: String,
     pub task: TaskKind,
     pub instruction: String,
-    /// Goal position in the world frame, metres, when the task has one.
+    /// Goal position in the world frame, metres: required for the goal-conditioned tasks
+    /// (`pointgoal`, `urban`), whose prompt restates it at every step; optional for `vln`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub goal: Option<[f64; 2]>,
     pub steps: Vec<StepRecord>,
@@ -168,6 +177,10 @@ impl EpisodeRecord {
         check_ids("episode_id", id, &self.scene_id, &self.split, ctx, &mut problems);
         if let Some(goal) = self.goal.filter(|g| !(g[0].is_finite() && g[1].is_finite())) {
             problems.push(format!("episode {id}: goal {goal:?} is not finite"));
+        }
+        if self.goal.is_none() && self.task.is_goal_conditioned() {
+            let task = serde_json::to_string(&self.task).expect("a unit variant serialises");
+            problems.push(format!("episode {id}: task {task} needs a `goal` (world frame, metres)"));
         }
         if self.steps.is_empty() {
             problems.push(format!("episode {id}: has no steps"));

@@ -81,7 +81,8 @@ pub struct DataConfig {
     pub episodes_per_scene: usize,
     /// Goals are drawn this far from the start (straight line), metres.
     pub goal_distance: [f64; 2],
-    /// Control steps (at the planner's `dt`) between recorded dataset steps.
+    /// Control steps (at the planner's `dt`) between recorded dataset steps; the episode's last
+    /// control step (the robot at the goal, a stop label) is always recorded too.
     pub record_every: usize,
     /// Fraction of recorded steps that keep their occupancy label (the rest are unannotated).
     pub annotated_fraction: f64,

@@ -47,6 +47,21 @@ pub fn pointgoal_instruction(start: &Pose2, goal: [f64; 2], rng: &mut Rng) -> St
     }
 }
 
+/// The goal restated at one step of a goal-conditioned episode: `goal` in the robot's current
+/// frame (metres, x forward, y left) as distance, signed bearing and words, for example
+/// "Goal: 2.4 m, 35 degrees left, ahead to your left."
+pub fn goal_update(goal: [f64; 2]) -> String {
+    let [x, y] = goal;
+    let bearing = y.atan2(x).to_degrees();
+    format!(
+        "Goal: {:.1} m, {:.0} degrees {}, {}.",
+        x.hypot(y),
+        bearing.abs(),
+        side(y),
+        bearing_words(bearing)
+    )
+}
+
 /// Words for a bearing in degrees (counter-clockwise, 0 = ahead).
 fn bearing_words(degrees: f64) -> String {
     let a = degrees.abs();

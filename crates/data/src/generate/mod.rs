@@ -14,8 +14,8 @@ use rayon::prelude::*;
 
 pub use config::{DataConfig, PedestrianConfig, TaskMix, TrajectoryConfig};
 pub use language::{
-    image_qa, objects_passed, pointgoal_instruction, room_at, urban_instruction, video_qa, visible_objects,
-    vln_instruction,
+    goal_update, image_qa, objects_passed, pointgoal_instruction, room_at, urban_instruction, video_qa,
+    visible_objects, vln_instruction,
 };
 
 use crate::dataset::{
@@ -391,8 +391,13 @@ pub fn persons_at(config: &DataConfig, obstacles: &[MovingDisc]) -> Vec<Person> 
 fn record_episode(config: &DataConfig, world: &VoxelWorld, drawn: DrawnEpisode, rng: &mut Rng) -> SimEpisode {
     let DrawnEpisode { task, instruction, goal, run, .. } = drawn;
     let dt = config.planner.controller.dt;
-    let steps: Vec<SimStep> = (0..run.poses.len())
+    // Every `record_every`-th control step, and the last one: the robot at the goal, whose label
+    // (all waypoints where it stands) is the stop a policy must learn.
+    let last = run.poses.len() - 1;
+    let recorded = (0..run.poses.len())
         .step_by(config.record_every)
+        .chain((last % config.record_every != 0).then_some(last));
+    let steps: Vec<SimStep> = recorded
         .map(|i| {
             let pose = run.poses[i];
             let persons = persons_at(config, &run.obstacles[i]);

@@ -3,6 +3,7 @@
 //! (the lower bound). All three answer each plan step with `M` waypoints in the robot frame.
 
 use anyhow::{Context, Result, bail};
+use data::dataset::TaskKind;
 use data::generate::{DataConfig, PreparedScene};
 use data::grid::GridSpec;
 use data::occupancy::OccupancyGrid;
@@ -11,12 +12,13 @@ use data::pose::Pose2;
 use data::rng::Rng;
 use data::trajectory::{Trajectory, Waypoint};
 use image::RgbImage;
-use model::span_nav::{Bundle, PlannerSession, nav_prompt};
+use model::span_nav::{Bundle, PlannerSession, nav_prefix, nav_suffix, step_goal};
 
 use super::episodes::EvalEpisode;
 
-/// What a policy sees at a plan step. SPAN-Nav uses the frames (and the instruction given at
-/// the episode's start) only; the baselines use the privileged state.
+/// What a policy sees at a plan step. SPAN-Nav uses the frames, the instruction given at the
+/// episode's start and, for goal-conditioned tasks, the goal relative to its pose (a PointNav
+/// goal sensor); the baselines use the privileged state.
 pub struct Observation<'a> {
     /// One frame per camera, in camera order (empty for policies that do not look).
     pub frames: &'a [RgbImage],
@@ -139,7 +141,8 @@ impl Policy for Privileged {
 pub struct SpanNavPolicy<'m> {
     bundle: &'m Bundle,
     grid: GridSpec,
-    session: Option<PlannerSession<'m>>,
+    /// The episode's session and task.
+    session: Option<(PlannerSession<'m>, TaskKind)>,
 }
 
 impl<'m> SpanNavPolicy<'m> {
@@ -168,21 +171,18 @@ impl Policy for SpanNavPolicy<'_> {
     }
 
     fn begin(&mut self, episode: &EvalEpisode, _scene: &PreparedScene) -> Result<()> {
-        let (prefix, suffix) = nav_prompt(&episode.instruction);
-        let tokenizer = &self.bundle.tokenizer;
+        let prefix = self.bundle.tokenizer.encode(&nav_prefix(&episode.instruction))?;
         let seed = episode.episode_id.bytes().fold(Rng::new(0), |rng, b| rng.fork(u64::from(b))).next_u64();
-        self.session = Some(PlannerSession::new(
-            &self.bundle.model,
-            tokenizer.encode(&prefix)?,
-            tokenizer.encode(&suffix)?,
-            seed,
-        ));
+        self.session = Some((PlannerSession::new(&self.bundle.model, prefix, seed), episode.task));
         Ok(())
     }
 
     fn plan(&mut self, o: &Observation) -> Result<Planned> {
-        let session = self.session.as_mut().context("plan before begin")?;
-        let plan = session.step_images(o.frames, &self.bundle.processor)?;
+        let (session, task) = self.session.as_mut().context("plan before begin")?;
+        let restate = self.bundle.config.span_nav.goal_each_step;
+        let suffix = nav_suffix(step_goal(restate, *task, Some(o.goal), &o.pose));
+        let plan =
+            session.step_images(o.frames, &self.bundle.tokenizer.encode(&suffix)?, &self.bundle.processor)?;
         let waypoints = plan
             .trajectory
             .iter()

@@ -21,8 +21,6 @@ use image::RgbImage;
 /// The robot and the pedestrians during one episode.
 pub struct Sim<'a> {
     scene: &'a PreparedScene,
-    robot: RobotConfig,
-    dt: f64,
     /// The footprint the pedestrians yield to.
     footprint: Footprint,
     config: &'a DataConfig,
@@ -42,8 +40,6 @@ impl<'a> Sim<'a> {
         let robot = config.planner.robot;
         Self {
             scene,
-            robot,
-            dt: config.planner.controller.dt,
             footprint: Footprint { length: robot.length, width: robot.width },
             config,
             pose: start,
@@ -54,6 +50,15 @@ impl<'a> Sim<'a> {
             collision_points: Vec::new(),
             in_contact: false,
         }
+    }
+
+    fn robot(&self) -> &'a RobotConfig {
+        &self.config.planner.robot
+    }
+
+    /// The control step, seconds.
+    fn dt(&self) -> f64 {
+        self.config.planner.controller.dt
     }
 
     /// The pedestrians now, as the renderer and the occupancy labels see them.
@@ -80,7 +85,7 @@ impl<'a> Sim<'a> {
 
     /// The body's radius, metres.
     pub fn radius(&self) -> f64 {
-        self.robot.width / 2.0
+        self.robot().width / 2.0
     }
 
     /// Whether the body at `pose` overlaps a wall, an object, a pedestrian or leaves the map.
@@ -102,7 +107,7 @@ impl<'a> Sim<'a> {
         let mut progress = 0;
         for _ in 0..steps {
             let command = self.steer(plan, &mut progress, lookahead);
-            let next = integrate(&self.pose, &command, self.dt);
+            let next = integrate(&self.pose, &command, self.dt());
             let moved = !self.blocked(&next);
             if moved {
                 self.pose = next;
@@ -112,17 +117,17 @@ impl<'a> Sim<'a> {
                 let (mut free, mut hit) = (0.0, 1.0);
                 for _ in 0..8 {
                     let mid = (free + hit) / 2.0;
-                    if self.blocked(&integrate(&self.pose, &command, mid * self.dt)) {
+                    if self.blocked(&integrate(&self.pose, &command, mid * self.dt())) {
                         hit = mid;
                     } else {
                         free = mid;
                     }
                 }
-                self.pose = integrate(&self.pose, &command, free * self.dt);
+                self.pose = integrate(&self.pose, &command, free * self.dt());
                 self.velocity = Command::default();
             }
             let pose = self.pose;
-            self.crowd.advance(self.dt, &pose, &self.footprint);
+            self.crowd.advance(self.dt(), &pose, &self.footprint);
             let contact = !moved || self.blocked(&self.pose);
             if contact && !self.in_contact {
                 self.collisions += 1;
@@ -152,7 +157,7 @@ impl<'a> Sim<'a> {
             return self.limited(0.0, 0.0);
         }
         let alpha = by.atan2(bx);
-        let r = &self.robot;
+        let r = self.robot();
         if alpha.abs() > std::f64::consts::FRAC_PI_3 {
             return self.limited(0.0, r.max_yaw_rate * alpha.signum());
         }
@@ -163,8 +168,8 @@ impl<'a> Sim<'a> {
 
     /// The command closest to `(v, ω)` within the speed and acceleration limits.
     fn limited(&self, v: f64, omega: f64) -> Command {
-        let r = &self.robot;
-        let (dv, dw) = (r.max_accel * self.dt, r.max_yaw_accel * self.dt);
+        let r = self.robot();
+        let (dv, dw) = (r.max_accel * self.dt(), r.max_yaw_accel * self.dt());
         let v = v.clamp(0.0, r.max_speed).clamp(self.velocity.vx - dv, self.velocity.vx + dv);
         let omega = omega
             .clamp(-r.max_yaw_rate, r.max_yaw_rate)

@@ -30,6 +30,10 @@ pub struct SpanNavConfig {
     pub waypoints: usize,
     /// Cameras per step; each has a learned view embedding.
     pub views: usize,
+    /// Goal-conditioned tasks (point goal, urban) restate the goal in the robot's current frame
+    /// after each step's frames (`prompt::step_goal`); `false`: the instruction's start-frame goal
+    /// only, as in the paper's text.
+    pub goal_each_step: bool,
     pub history: HistoryConfig,
     pub projector: ProjectorConfig,
     pub action_head: ActionHeadConfig,
@@ -78,6 +82,7 @@ impl Default for SpanNavConfig {
             spatial_tokens: 1,
             waypoints: 8,
             views: 1,
+            goal_each_step: true,
             history: HistoryConfig::default(),
             projector: ProjectorConfig::default(),
             action_head: ActionHeadConfig::default(),

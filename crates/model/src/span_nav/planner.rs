@@ -1,5 +1,6 @@
-//! The inference API for evaluation and deployment: a planner session takes an instruction once
-//! and then one observation (all cameras) per step, keeps its own history, and returns each
+//! The inference API for evaluation and deployment: a planner session takes the prompt's prefix
+//! (the instruction) once and then one observation (all cameras) and the prompt's suffix (the
+//! step's goal, `prompt::nav_suffix`) per step, keeps its own history, and returns each
 //! step's trajectory and predicted occupancy.
 //!
 //! Each step's views go through the vision encoder once: the current step's tokens are used at
@@ -29,7 +30,6 @@ pub struct Plan {
 pub struct PlannerSession<'m> {
     model: &'m SpanNav,
     prefix: Vec<u32>,
-    suffix: Vec<u32>,
     seed: u64,
     /// Pooled tokens of every past step, one entry per camera.
     history: Vec<Vec<FrameTokens>>,
@@ -38,10 +38,10 @@ pub struct PlannerSession<'m> {
 }
 
 impl<'m> PlannerSession<'m> {
-    /// A session for one episode: `prefix` and `suffix` are the prompt's token ids around the
-    /// frames (the instruction is in them).
-    pub fn new(model: &'m SpanNav, prefix: Vec<u32>, suffix: Vec<u32>, seed: u64) -> Self {
-        Self { model, prefix, suffix, seed, history: Vec::new(), last: None }
+    /// A session for one episode: `prefix` holds the token ids of the prompt before the frames
+    /// (the instruction is in it).
+    pub fn new(model: &'m SpanNav, prefix: Vec<u32>, seed: u64) -> Self {
+        Self { model, prefix, seed, history: Vec::new(), last: None }
     }
 
     /// Steps taken so far.
@@ -50,19 +50,21 @@ impl<'m> PlannerSession<'m> {
     }
 
     /// Plans from this step's camera frames (one per camera, in camera order), preprocessed by
-    /// `processor` (`span_nav::image_processor`, as in training).
+    /// `processor` (`span_nav::image_processor`, as in training); `suffix` as in [`Self::step`].
     pub fn step_images(
         &mut self,
         frames: &[RgbImage],
+        suffix: &[u32],
         processor: &ImageProcessor,
     ) -> Result<Plan, InputError> {
         let views = processor.preprocess(frames)?.to_visual(&self.model.device());
-        self.step(&views)
+        self.step(&views, suffix)
     }
 
     /// Plans from this step's views: `views` holds one preprocessed image per camera, in camera
-    /// order (`grids.len()` = the model's `views`).
-    pub fn step(&mut self, views: &Visual) -> Result<Plan, InputError> {
+    /// order (`grids.len()` = the model's `views`); `suffix` the token ids of the prompt after the
+    /// frames at this step.
+    pub fn step(&mut self, views: &Visual, suffix: &[u32]) -> Result<Plan, InputError> {
         let cameras = self.model.config.views;
         if views.grids.len() != cameras {
             return Err(InputError::new(format!(
@@ -86,7 +88,7 @@ impl<'m> PlannerSession<'m> {
         for (view, tokens) in current.iter().enumerate() {
             frames.push(MarkedFrame { tokens: tokens.clone(), view, age: 0 });
         }
-        let input = NavInput { prefix: self.prefix.clone(), frames, suffix: self.suffix.clone() };
+        let input = NavInput { prefix: self.prefix.clone(), frames, suffix: suffix.to_vec() };
         let out = self.model.forward(&[input], None, Forcing::Student)?;
         self.last = Some(current);
         let m = self.model.config.waypoints;

@@ -13,8 +13,8 @@ use std::collections::BTreeMap;
 use anyhow::{Result, bail};
 use data::dataset::{Dataset, EpisodeRecord, QaRecord, TaskKind};
 use data::rng::Rng;
-use model::span_nav::HistoryConfig;
 use model::span_nav::history::sample_history;
+use model::span_nav::{HistoryConfig, step_goal};
 
 use crate::config::TaskMix;
 
@@ -88,9 +88,18 @@ impl Corpus {
         if no_occupancy.contains(&episode.task) { None } else { episode.steps[row.step].occupancy }
     }
 
-    /// All text a tokenizer should know: instructions, questions and answers.
+    /// All text a tokenizer should know: instructions, the goals restated at each step of
+    /// goal-conditioned episodes (`model::span_nav::prompt`), questions and answers.
     pub fn texts(&self) -> Vec<String> {
         let mut texts: Vec<String> = self.episodes.iter().map(|e| e.instruction.clone()).collect();
+        for e in &self.episodes {
+            texts.extend(
+                e.steps
+                    .iter()
+                    .filter_map(|s| step_goal(true, e.task, e.goal, &s.pose))
+                    .map(data::generate::goal_update),
+            );
+        }
         for q in &self.qa {
             texts.push(q.question.clone());
             texts.push(q.answer.clone());
