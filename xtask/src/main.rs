@@ -201,10 +201,10 @@ fn demo(fresh: bool) -> Result<()> {
             })
             .unwrap_or_default();
         println!(
-            "{dir}: {}; val act {:.4}, occupancy IoU {:.4}",
+            "{dir}: {}; val act {:.4}, occupancy IoU {}",
             terms.join(", "),
             r["val_act"].as_f64().unwrap_or(f64::NAN),
-            r["val_iou"].as_f64().unwrap_or(f64::NAN)
+            r["val_iou"].as_f64().map_or("-".to_owned(), |iou| format!("{iou:.4}"))
         );
     }
     println!("bundle: {}", root.join("bundle").display());

@@ -129,13 +129,13 @@ fn stage(kind: StageKind, cli: RunCli, from: Option<PathBuf>) -> Result<()> {
         })
         .collect();
     println!(
-        "{}: stage {} {} steps; {}; val act {:.4}, occupancy IoU {:.4}; {:.1} samples/s",
+        "{}: stage {} {} steps; {}; val act {:.4}, occupancy IoU {}; {:.1} samples/s",
         cli.out.display(),
         report.stage,
         report.steps,
         terms.join(", "),
         report.val_act,
-        report.val_iou,
+        report.val_iou.map_or("-".to_owned(), |iou| format!("{iou:.4}")),
         report.samples_per_second
     );
     Ok(())

@@ -39,7 +39,7 @@ pub struct ClosedLoopConfig {
     /// ... and at least this many plans.
     pub min_step_limit: usize,
     /// The policy stops when the last waypoint of its plan is closer than this to the robot,
-    /// metres.
+    /// metres (by default the data's waypoint spacing: a plan that ends within one spacing).
     pub stop_distance: f64,
     /// The path-following controller steers toward the plan's point this far ahead, metres.
     pub lookahead: f64,
@@ -55,7 +55,7 @@ impl Default for ClosedLoopConfig {
             data: PathBuf::from("configs/data/tiny.toml"),
             step_limit_factor: 3.0,
             min_step_limit: 20,
-            stop_distance: 0.2,
+            stop_distance: 0.25,
             lookahead: 0.4,
             personal_space: 0.3,
             success_distance: SuccessDistance::default(),

@@ -73,10 +73,10 @@ pub struct StageReport {
     pub first_losses: BTreeMap<String, f64>,
     pub last_losses: BTreeMap<String, f64>,
     /// On validation rows, planning as at inference (student forcing): `L_act`, occupancy
-    /// `L_occ` and IoU of the annotated rows, `L_qa`.
+    /// `L_occ` and IoU of the annotated rows (absent without occupancy or annotated rows), `L_qa`.
     pub val_act: f64,
-    pub val_occ: f64,
-    pub val_iou: f64,
+    pub val_occ: Option<f64>,
+    pub val_iou: Option<f64>,
     pub val_qa: Option<f64>,
 }
 
@@ -486,8 +486,8 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
 /// Validation means: `L_act`, `L_occ` and occupied IoU of the annotated rows, `L_qa`.
 struct Validation {
     act: f64,
-    occ: f64,
-    iou: f64,
+    occ: Option<f64>,
+    iou: Option<f64>,
     qa: Option<f64>,
 }
 
@@ -536,8 +536,8 @@ fn validate(
     };
     Ok(Validation {
         act: act / batches.max(1) as f64,
-        occ: occ / occ_batches.max(1) as f64,
-        iou: iou.iou(),
+        occ: (occ_batches > 0).then(|| occ / occ_batches as f64),
+        iou: (occ_batches > 0).then(|| iou.iou()),
         qa,
     })
 }
