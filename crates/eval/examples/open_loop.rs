@@ -10,7 +10,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use data::dataset::{Dataset, EpisodeRecord};
-use model::span_nav::{PlannerSession, load_bundle, nav_prefix, nav_suffix, step_goal};
+use model::span_nav::{PlannerSession, load_bundle, nav_prefix, step_suffix};
 
 /// `‖a − b‖²` summed over `(x, y, θ)` and averaged over the waypoints.
 fn act_loss(plan: &[[f64; 3]], label: &[[f64; 3]]) -> f64 {
@@ -51,7 +51,8 @@ fn main() -> Result<()> {
     if episodes.is_empty() {
         bail!("dataset {dataset_dir} has no episodes in split {split:?}");
     }
-    let all: Vec<Vec<[f64; 3]>> = episodes.iter().flat_map(labels).collect();
+    let per_episode: Vec<Vec<Vec<[f64; 3]>>> = episodes.iter().map(labels).collect();
+    let all: Vec<&Vec<[f64; 3]>> = per_episode.iter().flatten().collect();
     let m = all[0].len();
     let mean: Vec<[f64; 3]> = (0..m)
         .map(|k| {
@@ -63,23 +64,22 @@ fn main() -> Result<()> {
         })
         .collect();
     let (mut model_loss, mut mean_loss) = (0.0, 0.0);
-    let restate = bundle.config.span_nav.goal_each_step;
-    for episode in &episodes {
+    for (episode, labels) in episodes.iter().zip(&per_episode) {
         let prefix = bundle.tokenizer.encode(&nav_prefix(&episode.instruction))?;
         let mut session = PlannerSession::new(&bundle.model, prefix, 0);
-        for (step, label) in episode.steps.iter().zip(labels(episode)) {
+        for (step, label) in episode.steps.iter().zip(labels) {
             let frames = step
                 .frames
                 .iter()
                 .enumerate()
                 .map(|(camera, frame)| dataset.load_frame(frame, camera))
                 .collect::<Result<Vec<_>, _>>()?;
-            let goal = step_goal(restate, episode.task, episode.goal, &step.pose);
-            let suffix = bundle.tokenizer.encode(&nav_suffix(goal))?;
+            let suffix = step_suffix(&bundle.config.span_nav, episode.task, episode.goal, &step.pose);
+            let suffix = bundle.tokenizer.encode(&suffix)?;
             let plan = session.step_images(&frames, &suffix, &bundle.processor)?;
             let plan: Vec<[f64; 3]> = plan.trajectory.iter().map(|w| w.map(f64::from)).collect();
-            model_loss += act_loss(&plan, &label);
-            mean_loss += act_loss(&mean, &label);
+            model_loss += act_loss(&plan, label);
+            mean_loss += act_loss(&mean, label);
         }
     }
     let n = all.len() as f64;

@@ -12,7 +12,7 @@ use data::pose::Pose2;
 use data::rng::Rng;
 use data::trajectory::{Trajectory, Waypoint};
 use image::RgbImage;
-use model::span_nav::{Bundle, PlannerSession, nav_prefix, nav_suffix, step_goal};
+use model::span_nav::{Bundle, PlannerSession, nav_prefix, step_suffix};
 
 use super::episodes::EvalEpisode;
 
@@ -179,8 +179,7 @@ impl Policy for SpanNavPolicy<'_> {
 
     fn plan(&mut self, o: &Observation) -> Result<Planned> {
         let (session, task) = self.session.as_mut().context("plan before begin")?;
-        let restate = self.bundle.config.span_nav.goal_each_step;
-        let suffix = nav_suffix(step_goal(restate, *task, Some(o.goal), &o.pose));
+        let suffix = step_suffix(&self.bundle.config.span_nav, *task, Some(o.goal), &o.pose);
         let plan =
             session.step_images(o.frames, &self.bundle.tokenizer.encode(&suffix)?, &self.bundle.processor)?;
         let waypoints = plan

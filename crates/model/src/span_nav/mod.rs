@@ -18,4 +18,4 @@ pub use model::{
     Forcing, FrameTokens, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, QaInput, QaOutput, SpanNav,
 };
 pub use planner::{Plan, PlannerSession};
-pub use prompt::{nav_prefix, nav_suffix, qa_prompt, step_goal};
+pub use prompt::{nav_prefix, nav_suffix, qa_prompt, step_goal, step_suffix};

@@ -1,6 +1,6 @@
 //! The inference API for evaluation and deployment: a planner session takes the prompt's prefix
 //! (the instruction) once and then one observation (all cameras) and the prompt's suffix (the
-//! step's goal, `prompt::nav_suffix`) per step, keeps its own history, and returns each
+//! step's goal, `prompt::step_suffix`) per step, keeps its own history, and returns each
 //! step's trajectory and predicted occupancy.
 //!
 //! Each step's views go through the vision encoder once: the current step's tokens are used at

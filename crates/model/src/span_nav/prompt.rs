@@ -10,6 +10,8 @@ use data::dataset::TaskKind;
 use data::generate::goal_update;
 use data::pose::Pose2;
 
+use super::config::SpanNavConfig;
+
 /// The navigation prompt's text before the frames.
 pub fn nav_prefix(instruction: &str) -> String {
     format!("<|im_start|>user\nYou are a robot. Task: {instruction}\nObservations:")
@@ -26,6 +28,13 @@ pub fn nav_suffix(goal: Option<[f64; 2]>) -> String {
 /// for goal-conditioned tasks when `restate` (`span_nav.goal_each_step`); `None` otherwise.
 pub fn step_goal(restate: bool, task: TaskKind, goal: Option<[f64; 2]>, pose: &Pose2) -> Option<[f64; 2]> {
     goal.filter(|_| restate && task.is_goal_conditioned()).map(|g| pose.inverse_transform_point(g))
+}
+
+/// The suffix of a step's prompt as training and inference build it: the goal of a
+/// goal-conditioned `task` (`goal` in the world frame) restated from `pose` when
+/// `config.goal_each_step`.
+pub fn step_suffix(config: &SpanNavConfig, task: TaskKind, goal: Option<[f64; 2]>, pose: &Pose2) -> String {
+    nav_suffix(step_goal(config.goal_each_step, task, goal, pose))
 }
 
 /// The QA prompt: `(question before the frames, text after them, answer)`.

@@ -12,7 +12,7 @@ use model::qwen3vl::tokenizer::Tokenizer;
 use model::span_nav::{MarkedFrame, NavInput, Occupancy, QaInput, SpanNav};
 
 use super::samples::{Corpus, DrawnNav};
-use model::span_nav::{nav_prefix, nav_suffix, qa_prompt, step_goal};
+use model::span_nav::{nav_prefix, qa_prompt, step_suffix};
 
 /// What turns rows into inputs.
 pub struct Inputs<'a> {
@@ -78,11 +78,13 @@ impl Inputs<'_> {
                 })
                 .collect();
             let step = &episode.steps[d.row.step];
-            let goal = step_goal(model.config.goal_each_step, episode.task, episode.goal, &step.pose);
             inputs.push(NavInput {
                 prefix: encode(self.tokenizer, &nav_prefix(&episode.instruction))?,
                 frames,
-                suffix: encode(self.tokenizer, &nav_suffix(goal))?,
+                suffix: encode(
+                    self.tokenizer,
+                    &step_suffix(&model.config, episode.task, episode.goal, &step.pose),
+                )?,
             });
             trajectory_values.extend(
                 step.trajectory.waypoints.iter().flat_map(|w| [w.x as f32, w.y as f32, w.theta as f32]),
