@@ -10,6 +10,16 @@
 //! and its gradient cost more memory traffic than `conv2d`'s slow weight gradient). Parameters
 //! are those of `Conv2d` (`weight [C_out, C_in, k, k]`, `bias [C_out]`), drawn the same way and
 //! under the same names, so saved weights keep their paths.
+//!
+//! **Small batches.** In that weight-gradient convolution the batch plays the input channels;
+//! `flex` sends a convolution with at most 4 input and 16 output channels to a scalar
+//! small-channel kernel (`SMALL_CHANNEL_{IN,OUT}_THRESHOLD` in burn-flex's `ops/conv.rs`), so a
+//! trained `k > 1` convolution of 2–4 rows with at most 16 output channels (the VQ-VAE's
+//! full-resolution convolutions in a SPAN-Nav batch) ran 3–4× slower forward and backward than
+//! the same convolution on 5 rows (b4 16→16 3×3 at 60×40: 86 ms against 28 ms; `cargo run
+//! --release -p occ-vqvae --example conv_paths`). Such a convolution runs on its input padded
+//! with zero rows to 5: zero rows add nothing to the weight gradient, and their outputs are
+//! dropped.
 
 use burn::module::Param;
 use burn::nn::PaddingConfig2d;
@@ -17,6 +27,10 @@ use burn::nn::conv::Conv2dConfig;
 use burn::prelude::*;
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
+
+/// burn-flex's small-channel convolution thresholds (input, output channels); see the module docs.
+const SMALL_CHANNELS_IN: usize = 4;
+const SMALL_CHANNELS_OUT: usize = 16;
 
 /// A `k × k` convolution with stride `s` and zero padding `p` on every side, with a bias.
 #[derive(Config, Debug)]
@@ -60,10 +74,18 @@ impl Conv {
         let [c_out, c_in, k, _] = self.weight.dims();
         let (s, p) = (self.stride, self.padding);
         let bias = self.bias.as_ref().map(|bias| bias.val());
-        if k > 1 || s > 1 || p > 0 {
-            return conv2d(x, self.weight.val(), bias, ConvOptions::new([s, s], [p, p], [1, 1], 1));
-        }
         let [b, c, h, w] = x.dims();
+        if k > 1 || s > 1 || p > 0 {
+            let options = ConvOptions::new([s, s], [p, p], [1, 1], 1);
+            let slow_weight_gradient = (2..=SMALL_CHANNELS_IN).contains(&b)
+                && c_out <= SMALL_CHANNELS_OUT
+                && self.weight.val().is_require_grad();
+            if !slow_weight_gradient {
+                return conv2d(x, self.weight.val(), bias, options);
+            }
+            let zeros = Tensor::zeros([SMALL_CHANNELS_IN + 1 - b, c, h, w], &x.device());
+            return conv2d(Tensor::cat(vec![x, zeros], 0), self.weight.val(), bias, options).narrow(0, 0, b);
+        }
         assert_eq!(c, c_in, "the convolution expects {c_in} input channels, got {c}");
         let y = self.weight.val().reshape([1, c_out, c_in]).matmul(x.reshape([b, c, h * w]));
         let y = match bias {

@@ -55,8 +55,15 @@ fn assert_same_gradient<const D: usize>(what: &str, param: Tensor<D>, grads: &(G
 #[test]
 fn conv_equals_burn_conv2d_forward_and_gradients() {
     let device = Device::flex().autodiff();
-    // (C_in, C_out, k, stride, padding, H, W): the 1×1 matmul path and burn's conv2d path.
-    let cases = [(5, 3, 1, 1, 0, 7, 5), (6, 4, 1, 1, 0, 1, 9), (3, 5, 3, 1, 1, 7, 5), (4, 6, 3, 2, 1, 7, 5)];
+    // (C_in, C_out, k, stride, padding, H, W) at batch 2: the 1×1 matmul path, conv2d on the
+    // batch padded to 5 rows (≤ 16 output channels) and plain conv2d (17).
+    let cases = [
+        (5, 3, 1, 1, 0, 7, 5),
+        (6, 4, 1, 1, 0, 1, 9),
+        (3, 5, 3, 1, 1, 7, 5),
+        (4, 6, 3, 2, 1, 7, 5),
+        (3, 17, 3, 1, 1, 6, 4),
+    ];
     for (i, (c_in, c_out, k, s, p, h, w)) in cases.into_iter().enumerate() {
         let what = format!("case {i} ({c_in}→{c_out}, {k}×{k}, stride {s}, pad {p}, {h}×{w})");
         let ours = ConvConfig::new([c_in, c_out], k).with_stride(s).with_padding(p).init(&device);

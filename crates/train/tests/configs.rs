@@ -35,5 +35,6 @@ fn the_tiny_config_builds() {
     let vlm = Qwen3VlConfig::load(&root().join(&config.vlm.config)).unwrap();
     let model = SpanNav::new(&config.span_nav, &vlm, &config.vqvae.model, &Device::flex());
     assert_eq!(model.config.waypoints, 8);
-    assert_eq!(model.latent, [32, 30, 20]);
+    // The tiny grid's 60 × 40 cells, downsampled twice.
+    assert_eq!(model.latent, [32, 15, 10]);
 }
