@@ -16,10 +16,9 @@
 //! small-channel kernel (`SMALL_CHANNEL_{IN,OUT}_THRESHOLD` in burn-flex's `ops/conv.rs`), so a
 //! trained `k > 1` convolution of 2–4 rows with at most 16 output channels (the VQ-VAE's
 //! full-resolution convolutions in a SPAN-Nav batch) ran 3–4× slower forward and backward than
-//! the same convolution on 5 rows (b4 16→16 3×3 at 60×40: 86 ms against 28 ms; `cargo run
-//! --release -p occ-vqvae --example conv_paths`). Such a convolution runs on its input padded
-//! with zero rows to 5: zero rows add nothing to the weight gradient, and their outputs are
-//! dropped.
+//! the same convolution on 5 rows (b4 16→16 3×3 at 60×40: 86 ms against 28 ms; `cargo bench -p
+//! occ-vqvae --bench conv` compares the two). Such a convolution runs on its input padded with
+//! zero rows to 5: zero rows add nothing to the weight gradient, and their outputs are dropped.
 
 use burn::module::Param;
 use burn::nn::PaddingConfig2d;
