@@ -1,12 +1,17 @@
 //! `cargo xtask ablate`: the paper's ablations on the tiny config. Each variant is the tiny
 //! config with one change, trained (stage 1, stage 2 unless the variant skips it), exported and
-//! evaluated in the closed loop on the test split, once per seed; the table gives the mean and
-//! the spread (sample standard deviation) over seeds of the occupancy IoU, SR and SPL.
+//! evaluated in the closed loop on the test split and open loop on the validation split, once
+//! per seed; the table gives the mean and the spread (sample standard deviation) over seeds of
+//! the occupancy IoU, SR, SPL, NE and the open-loop `L_act`, with the privileged and go-straight
+//! baselines' rows and the open-loop score of the mean trajectory for reference.
 //!
 //! Everything goes under `runs/ablate/<variant>/seed-<k>/` (`config.toml`, `stage1`, `stage2`,
-//! `bundle`, `eval`), reused when present, and the table into `runs/ablate/table.md` and
+//! `bundle`, `eval`, `open-loop.json`), reused when present (w/o stage II uses the full model's
+//! stage 1 when both run: their configs are the same), the baselines under
+//! `runs/ablate/{privileged,straight}`, and the table into `runs/ablate/table.md` and
 //! `table.json`. The data and the VQ-VAE are the demo's (`data/tiny`, `runs/vqvae`).
 
+use std::collections::HashMap;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
@@ -104,6 +109,47 @@ fn variant_config(base: &Table, variant: &Variant, seed: u64, args: &AblateArgs)
     Ok(toml::to_string(&config)?)
 }
 
+/// The table's columns, in order: (key in a seed's scores, heading).
+const COLUMNS: [(&str, &str); 5] = [
+    ("occupancy_iou", "occupancy IoU"),
+    ("sr", "SR"),
+    ("spl", "SPL"),
+    ("ne", "NE (m)"),
+    ("open_loop_l_act", "open-loop L_act"),
+];
+
+/// A row of the table: per column the mean and spread over seeds, `None` where no seed has it.
+struct Row {
+    name: &'static str,
+    cells: Vec<Option<(f64, f64)>>,
+}
+
+impl Row {
+    fn over_seeds(name: &'static str, per_seed: &[Value]) -> Self {
+        let cells = COLUMNS
+            .iter()
+            .map(|(key, _)| {
+                let values: Vec<f64> = per_seed.iter().filter_map(|r| r[key].as_f64()).collect();
+                (!values.is_empty()).then(|| mean_spread(&values))
+            })
+            .collect();
+        Self { name, cells }
+    }
+
+    fn markdown(&self) -> String {
+        let cell = |c: &Option<(f64, f64)>| c.map_or("-".to_owned(), |(m, s)| format!("{m:.3} ± {s:.3}"));
+        format!("| {} | {} |\n", self.name, self.cells.iter().map(cell).collect::<Vec<_>>().join(" | "))
+    }
+
+    fn json(&self) -> Value {
+        let mut row = json!({"variant": self.name});
+        for ((key, _), c) in COLUMNS.iter().zip(&self.cells) {
+            row[*key] = c.map_or(Value::Null, |(m, s)| json!({"mean": m, "std": s}));
+        }
+        row
+    }
+}
+
 /// Mean and sample standard deviation (0 for one value).
 fn mean_spread(values: &[f64]) -> (f64, f64) {
     let n = values.len() as f64;
@@ -130,7 +176,8 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
         .parse()
         .with_context(|| format!("{}: not TOML", base_path.display()))?;
     let out = root.join("runs/ablate");
-    let mut rows = Vec::new();
+    let (mut rows, mut mean_trajectory) = (Vec::new(), None);
+    let mut stage1_runs: HashMap<String, String> = HashMap::new();
     for variant in variants()
         .iter()
         .filter(|v| args.only.is_empty() || args.only.iter().any(|o| v.name.contains(o.as_str())))
@@ -141,9 +188,12 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
             std::fs::create_dir_all(&dir)?;
             let rel = |p: &str| dir.join(p).to_string_lossy().into_owned();
             let config = rel("config.toml");
-            std::fs::write(&config, variant_config(&base, variant, seed, args)?)?;
+            let text = variant_config(&base, variant, seed, args)?;
+            std::fs::write(&config, &text)?;
             let tag = format!("{} seed {seed}", variant.name);
-            let (s1, s2, bundle, eval) = (rel("stage1"), rel("stage2"), rel("bundle"), rel("eval"));
+            // A variant whose config equals an earlier one's (w/o stage II and full) shares its stage 1.
+            let s1 = stage1_runs.get(&text).cloned().unwrap_or_else(|| rel("stage1"));
+            let (s2, bundle, eval) = (rel("stage2"), rel("bundle"), rel("eval"));
             if !Path::new(&s1).join("report.json").exists() {
                 run(
                     root,
@@ -151,6 +201,7 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
                     &["train", "stage1", "--config", &config, "--out", &s1],
                 )?;
             }
+            stage1_runs.entry(text).or_insert_with(|| s1.clone());
             let last = if variant.stage2 {
                 if !Path::new(&s2).join("report.json").exists() {
                     let args = ["train", "stage2", "--config", &config, "--from", &s1, "--out", &s2];
@@ -167,35 +218,57 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
                 let args = ["eval", "closed-loop", "--bundle", &bundle, "--split", "test", "--out", &eval];
                 run(root, &format!("{tag}: eval"), &args)?;
             }
-            per_seed.push(read_json(&Path::new(&eval).join("report.json"))?["all"].clone());
+            let open = rel("open-loop.json");
+            if !Path::new(&open).exists() {
+                let args = [
+                    "eval",
+                    "open-loop",
+                    "--bundle",
+                    &bundle,
+                    "--dataset",
+                    "data/tiny",
+                    "--split",
+                    "val",
+                    "--out",
+                    &open,
+                ];
+                run(root, &format!("{tag}: open loop"), &args)?;
+            }
+            let mut scores = read_json(&Path::new(&eval).join("report.json"))?["all"].clone();
+            let open = read_json(Path::new(&open))?;
+            scores["open_loop_l_act"] = open["all"]["l_act"].clone();
+            mean_trajectory = open["all"]["l_act_mean_trajectory"].as_f64();
+            per_seed.push(scores);
         }
-        let column = |key: &str| -> Option<(f64, f64)> {
-            let values: Vec<f64> = per_seed.iter().filter_map(|r| r[key].as_f64()).collect();
-            (!values.is_empty()).then(|| mean_spread(&values))
-        };
-        rows.push((variant.name, column("occupancy_iou"), column("sr"), column("spl"), column("ne")));
+        rows.push(Row::over_seeds(variant.name, &per_seed));
     }
-    let cell = |c: Option<(f64, f64)>| c.map_or("-".to_owned(), |(m, s)| format!("{m:.3} ± {s:.3}"));
+    for policy in ["privileged", "straight"] {
+        let eval = out.join(policy);
+        if !eval.join("report.json").exists() {
+            let dir = eval.to_string_lossy().into_owned();
+            let args = ["eval", "closed-loop", "--policy", policy, "--split", "test", "--out", &dir];
+            run(root, &format!("{policy} baseline"), &args)?;
+        }
+        rows.push(Row::over_seeds(policy, &[read_json(&eval.join("report.json"))?["all"].clone()]));
+    }
+    let reference = mean_trajectory.map_or(String::new(), |l| {
+        format!(" The validation split's mean trajectory (plans that ignore the inputs) scores open-loop L_act {l:.3}.")
+    });
+    let headings: Vec<&str> = COLUMNS.iter().map(|(_, heading)| *heading).collect();
     let mut table = format!(
-        "Ablations on the tiny config, closed loop on the test split, {} seed(s); mean ± sample std over seeds.\n\n\
-         | variant | occupancy IoU | SR | SPL | NE (m) |\n|---|---|---|---|---|\n",
-        args.seeds
+        "Ablations on the tiny config, closed loop on the test split, {} seed(s); mean ± sample std over seeds; \
+         open-loop L_act on the validation split (`eval open-loop`).{reference}\n\n| variant | {} |\n|---|{}\n",
+        args.seeds,
+        headings.join(" | "),
+        "---|".repeat(headings.len())
     );
-    for (name, iou, sr, spl, ne) in &rows {
-        table += &format!("| {name} | {} | {} | {} | {} |\n", cell(*iou), cell(*sr), cell(*spl), cell(*ne));
+    for row in &rows {
+        table += &row.markdown();
     }
     std::fs::write(out.join("table.md"), &table)?;
-    let json_rows: Vec<Value> = rows
-        .iter()
-        .map(|(name, iou, sr, spl, ne)| {
-            let pair = |c: &Option<(f64, f64)>| c.map(|(m, s)| json!({"mean": m, "std": s}));
-            json!({"variant": name, "occupancy_iou": pair(iou), "sr": pair(sr), "spl": pair(spl), "ne": pair(ne)})
-        })
-        .collect();
-    std::fs::write(
-        out.join("table.json"),
-        serde_json::to_string_pretty(&json!({"seeds": args.seeds, "rows": json_rows}))?,
-    )?;
+    let json_rows: Vec<Value> = rows.iter().map(Row::json).collect();
+    let summary = json!({"seeds": args.seeds, "mean_trajectory_l_act": mean_trajectory, "rows": json_rows});
+    std::fs::write(out.join("table.json"), serde_json::to_string_pretty(&summary)?)?;
     println!("\n{table}");
     Ok(())
 }

@@ -78,7 +78,7 @@ struct DemoStep {
     args: &'static [&'static str],
 }
 
-const DEMO: [DemoStep; 8] = [
+const DEMO: [DemoStep; 9] = [
     DemoStep {
         name: "data generate",
         output: "data/tiny",
@@ -125,6 +125,22 @@ const DEMO: [DemoStep; 8] = [
             "test",
             "--out",
             "runs/eval-span-nav",
+        ],
+    },
+    DemoStep {
+        name: "eval open loop",
+        output: "runs/eval-open-loop",
+        args: &[
+            "eval",
+            "open-loop",
+            "--bundle",
+            "bundle",
+            "--dataset",
+            "data/tiny",
+            "--split",
+            "val",
+            "--out",
+            "runs/eval-open-loop/report.json",
         ],
     },
     DemoStep {
@@ -208,6 +224,13 @@ fn demo(fresh: bool) -> Result<()> {
         );
     }
     println!("bundle: {}", root.join("bundle").display());
+    let open = &report("runs/eval-open-loop")?["all"];
+    println!(
+        "\nopen loop on the validation split: L_act {:.4} over {} steps (the mean trajectory, which ignores the inputs: {:.4})",
+        open["l_act"].as_f64().unwrap_or(f64::NAN),
+        open["steps"].as_u64().unwrap_or(0),
+        open["l_act_mean_trajectory"].as_f64().unwrap_or(f64::NAN)
+    );
     println!("\nclosed loop on the test split (held-out scenes):");
     let columns = ["sr", "spl", "ne", "os", "ndtw", "cost", "occupancy_iou"];
     println!("{:<18} {:>8} {}", "policy", "episodes", columns.map(|c| format!("{c:>7}")).join(" "));

@@ -3,6 +3,8 @@
 //! * `eval metrics --episodes FILE.jsonl --out FILE.json`
 //! * `eval closed-loop --bundle DIR --split test --episodes N --out DIR` (SPAN-Nav from an
 //!   export bundle; `--policy privileged|straight` runs a baseline instead)
+//! * `eval open-loop --bundle DIR --dataset DIR --split val --out FILE.json` (SPAN-Nav's plans
+//!   on a split's recorded episodes against their labels)
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -10,6 +12,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use data::config::load_toml;
+use data::dataset::Dataset;
 use data::generate::DataConfig;
 use eval::closed_loop::{
     ClosedLoopConfig, GoStraight, PlanShape, Policy, Privileged, RunSpec, SpanNavPolicy, open_run, report,
@@ -17,6 +20,7 @@ use eval::closed_loop::{
 };
 use eval::episodes::read_episodes;
 use eval::metrics::{EpisodeMetrics, aggregate};
+use eval::open_loop;
 use indicatif::{ProgressBar, ProgressStyle};
 use model::backend::BackendKind;
 use model::span_nav::load_bundle;
@@ -68,11 +72,31 @@ enum Command {
         #[arg(long, default_value = "flex")]
         backend: BackendKind,
     },
+    /// Scores an export bundle's plans on a dataset split's recorded episodes (`L_act` against
+    /// the labels, next to the split's mean trajectory).
+    OpenLoop {
+        /// The export bundle (`train export`).
+        #[arg(long)]
+        bundle: PathBuf,
+        /// A dataset (format v1), for example `data/tiny`.
+        #[arg(long)]
+        dataset: PathBuf,
+        #[arg(long, default_value = "val")]
+        split: String,
+        /// The first N episodes of the split (all when absent).
+        #[arg(long)]
+        episodes: Option<usize>,
+        /// Writes the report (`{"split", "episodes", "all", "by_task"}`).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "flex")]
+        backend: BackendKind,
+    },
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if let Command::ClosedLoop { backend, .. } = &cli.command {
+    if let Command::ClosedLoop { backend, .. } | Command::OpenLoop { backend, .. } = &cli.command {
         backend.pin_default_device();
     }
     match run(cli) {
@@ -148,6 +172,37 @@ fn run(cli: Cli) -> Result<()> {
             let report = report(&spec.policy, &split, &records);
             write_json(&out.join("report.json"), &report)?;
             print!("{}", table(&report));
+            Ok(())
+        }
+        Command::OpenLoop { bundle, dataset, split, episodes, out, backend } => {
+            let device = backend.device()?;
+            let loaded =
+                load_bundle(&bundle, &device).with_context(|| format!("bundle {}", bundle.display()))?;
+            let data = Dataset::open(&dataset)?;
+            let mut records = Vec::new();
+            for record in data.episodes()? {
+                let record = record?;
+                if record.split == split && records.len() < episodes.unwrap_or(usize::MAX) {
+                    records.push(record);
+                }
+            }
+            let bar = ProgressBar::new(records.len() as u64).with_style(
+                ProgressStyle::with_template("{bar:30} {pos}/{len} episodes [{elapsed} < {eta}]")
+                    .expect("a valid template"),
+            );
+            let report = open_loop::score(&split, &records, |episode| {
+                let plans = open_loop::plan_recorded(&loaded, &data, episode);
+                bar.inc(1);
+                plans
+            })
+            .with_context(|| format!("dataset {}", dataset.display()))?;
+            bar.finish_and_clear();
+            if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+                std::fs::create_dir_all(parent)
+                    .with_context(|| format!("{}: cannot create", parent.display()))?;
+            }
+            write_json(&out, &serde_json::to_value(&report)?)?;
+            print!("{}", open_loop::table(&report));
             Ok(())
         }
     }

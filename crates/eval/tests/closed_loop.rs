@@ -2,6 +2,8 @@
 //! benchmark, an interrupted evaluation resumes to the same report, and SPAN-Nav from an export
 //! bundle runs in the loop deterministically.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use data::config::load_toml;
@@ -125,48 +127,12 @@ fn a_directory_of_another_run_is_refused() {
 
 #[test]
 fn span_nav_from_a_bundle_runs_in_the_loop_deterministically() {
-    use burn::prelude::Device;
-    use model::occ_vqvae::model::VqVaeConfig;
-    use model::qwen3vl::Qwen3VlConfig;
-    use model::span_nav::{SpanNav, SpanNavConfig, load_bundle, save_bundle};
-
     let (mut config, data, scenes) = setup(Some(2));
     config.min_step_limit = 3;
     config.step_limit_factor = 0.01;
     let tmp = tempfile::tempdir().unwrap();
-    let device = Device::flex();
-    device.seed(3);
-    let vlm = Qwen3VlConfig::load(&root().join("configs/vlm/tiny.json")).unwrap();
-    let [z, x, y] = data.grid.shape_zxy();
-    let vqvae = VqVaeConfig {
-        height_slices: z,
-        grid: [x, y],
-        channels: 8,
-        channel_mult: vec![1, 2],
-        res_blocks: 1,
-        latent_dim: 4,
-        codes: 16,
-        beta: 1.0,
-    };
-    let mut span = SpanNavConfig::default();
-    span.projector.width = 16;
-    span.projector.heads = 2;
-    span.action_head.hidden = 32;
-    let model = SpanNav::new(&span, &vlm, &vqvae, &device);
-    let tokenizer = tmp.path().join("tokenizer.json");
-    // A word-level tokenizer with the prompt's markup at the tiny VLM's ids.
-    let specials = [
-        ("<|im_start|>", 1),
-        ("<|im_end|>", 2),
-        ("<|vision_start|>", 3),
-        ("<|vision_end|>", 4),
-        ("<|image_pad|>", 5),
-    ];
-    let words = ["You", "are", "a", "robot", "Task", "go", "to", "the"];
-    std::fs::write(&tokenizer, model::qwen3vl::tokenizer::word_level_json(&specials, &words)).unwrap();
-    let dir = tmp.path().join("bundle");
-    save_bundle(&model, &vqvae, &tokenizer, &dir).unwrap();
-    let bundle = load_bundle(&dir, &device).unwrap();
+    let bundle = common::random_bundle(&root(), data.grid, tmp.path(), &burn::prelude::Device::flex());
+    let [_, x, _] = data.grid.shape_zxy();
 
     let run = |out: &str| {
         let mut policy = SpanNavPolicy::new(&bundle, data.grid).unwrap();

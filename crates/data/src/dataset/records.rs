@@ -26,6 +26,15 @@ impl TaskKind {
     pub fn is_goal_conditioned(self) -> bool {
         matches!(self, Self::PointGoal | Self::Urban)
     }
+
+    /// The task's name as records write it: `pointgoal`, `vln`, `urban`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::PointGoal => "pointgoal",
+            Self::Vln => "vln",
+            Self::Urban => "urban",
+        }
+    }
 }
 
 /// One control step of an episode.
@@ -245,5 +254,17 @@ impl QaRecord {
             check_frame(ctx, &what, frame, &mut problems);
         }
         problems
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn task_names_are_the_serialised_names() {
+        for task in [TaskKind::PointGoal, TaskKind::Vln, TaskKind::Urban] {
+            assert_eq!(serde_json::to_value(task).unwrap(), task.name());
+        }
     }
 }

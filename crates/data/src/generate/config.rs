@@ -2,9 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::camera::{CameraSpec, validate_cameras};
+use crate::camera::{CameraMount, CameraSpec, validate_cameras};
 use crate::config::{Invalid, Validate, require_positive};
-use crate::grid::GridSpec;
+use crate::grid::{AxisSpec, GridSpec};
 use crate::planner::PlannerConfig;
 use crate::world::{IndoorConfig, UrbanConfig};
 
@@ -122,6 +122,32 @@ impl Default for DataConfig {
             urban: UrbanConfig::default(),
             planner: PlannerConfig::default(),
         }
+    }
+}
+
+impl DataConfig {
+    /// The micro world, for tests and smoke runs: the default scene counts, indoor scenes only,
+    /// 6 × 5 m rooms, a 4 × 30 × 20 grid (0.2 m cells, 0.4 m slices) and one 16 × 16 camera.
+    pub fn micro() -> Self {
+        let mut config = Self {
+            urban_scenes: 0,
+            grid: GridSpec {
+                x: AxisSpec::new(-2.0, 4.0, 0.2),
+                y: AxisSpec::new(-2.0, 2.0, 0.2),
+                z: AxisSpec::new(0.0, 1.6, 0.4),
+            },
+            cameras: vec![CameraSpec::from_hfov(
+                "front",
+                16,
+                16,
+                1.5,
+                CameraMount { z: 0.5, ..Default::default() },
+            )],
+            ..Self::default()
+        };
+        config.indoor.width = 6.0;
+        config.indoor.depth = 5.0;
+        config
     }
 }
 

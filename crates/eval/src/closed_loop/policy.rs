@@ -145,6 +145,11 @@ pub struct SpanNavPolicy<'m> {
     session: Option<(PlannerSession<'m>, TaskKind)>,
 }
 
+/// The planner session's seed for an episode (closed and open loop alike), derived from its id.
+pub fn episode_seed(episode_id: &str) -> u64 {
+    episode_id.bytes().fold(Rng::new(0), |rng, b| rng.fork(u64::from(b))).next_u64()
+}
+
 impl<'m> SpanNavPolicy<'m> {
     /// `grid` is the occupancy grid the model's decoder predicts (the data config's).
     pub fn new(bundle: &'m Bundle, grid: GridSpec) -> Result<Self> {
@@ -172,7 +177,7 @@ impl Policy for SpanNavPolicy<'_> {
 
     fn begin(&mut self, episode: &EvalEpisode, _scene: &PreparedScene) -> Result<()> {
         let prefix = self.bundle.tokenizer.encode(&nav_prefix(&episode.instruction))?;
-        let seed = episode.episode_id.bytes().fold(Rng::new(0), |rng, b| rng.fork(u64::from(b))).next_u64();
+        let seed = episode_seed(&episode.episode_id);
         self.session = Some((PlannerSession::new(&self.bundle.model, prefix, seed), episode.task));
         Ok(())
     }

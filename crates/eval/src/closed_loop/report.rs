@@ -34,8 +34,7 @@ fn summary(records: &[&ClosedLoopRecord]) -> Map<String, Value> {
 pub fn report(policy: &str, split: &str, records: &[ClosedLoopRecord]) -> Value {
     let mut by_task: BTreeMap<String, Vec<&ClosedLoopRecord>> = BTreeMap::new();
     for r in records {
-        let task = serde_json::to_value(r.task).expect("tasks serialise");
-        by_task.entry(task.as_str().unwrap_or("?").to_owned()).or_default().push(r);
+        by_task.entry(r.task.name().to_owned()).or_default().push(r);
     }
     let all: Vec<&ClosedLoopRecord> = records.iter().collect();
     let per_episode: Vec<EpisodeMetrics> = records.iter().map(|r| r.metrics_input.metrics()).collect();

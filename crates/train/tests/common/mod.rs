@@ -5,32 +5,14 @@ use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard, OnceLock};
 
 use data::generate::{DataConfig, generate};
-use data::{AxisSpec, CameraMount, CameraSpec, GridSpec};
 
-/// A 4 × 30 × 20 grid, one 16 × 16 camera, small indoor scenes only; `adjust` sets the rest.
+/// `DataConfig::micro` generated once per test binary; `adjust` sets the rest.
 pub fn micro_dataset(
     cell: &'static OnceLock<(tempfile::TempDir, PathBuf)>,
     adjust: fn(&mut DataConfig),
 ) -> PathBuf {
     cell.get_or_init(|| {
-        let mut config = DataConfig {
-            urban_scenes: 0,
-            grid: GridSpec {
-                x: AxisSpec::new(-2.0, 4.0, 0.2),
-                y: AxisSpec::new(-2.0, 2.0, 0.2),
-                z: AxisSpec::new(0.0, 1.6, 0.4),
-            },
-            cameras: vec![CameraSpec::from_hfov(
-                "front",
-                16,
-                16,
-                1.5,
-                CameraMount { z: 0.5, ..Default::default() },
-            )],
-            ..DataConfig::default()
-        };
-        config.indoor.width = 6.0;
-        config.indoor.depth = 5.0;
+        let mut config = DataConfig::micro();
         adjust(&mut config);
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().join("micro");

@@ -1,0 +1,169 @@
+//! Open-loop evaluation (`eval open-loop`): a planner walks a dataset split's recorded episodes
+//! step by step (the recorded frames, and the goal restated as in training) and every plan is
+//! scored against the step's label with `L_act`, the training loss of one row: `‖T_GT − T‖²`
+//! over `(x, y, θ)` (metres, radians), averaged over the waypoints. Next to it stands the score
+//! of the split's mean label trajectory, which is what a policy that ignores its inputs can at
+//! best achieve: a model whose plans do not depend on what it sees scores no better than that.
+//! Scores are means over steps, for the whole split and per task.
+
+use std::collections::BTreeMap;
+
+use anyhow::{Context, Result, bail};
+use data::dataset::{Dataset, EpisodeRecord};
+use model::span_nav::{Bundle, PlannerSession, nav_prefix, step_suffix};
+use serde::Serialize;
+
+use crate::closed_loop::policy::episode_seed;
+
+/// A plan or a label: `(x, y, θ)` per waypoint in the robot frame.
+pub type Waypoints = Vec<[f64; 3]>;
+
+/// `L_act` of one plan: `‖plan − label‖²` summed over `(x, y, θ)`, averaged over the waypoints.
+pub fn act_loss(plan: &[[f64; 3]], label: &[[f64; 3]]) -> f64 {
+    let sum: f64 =
+        plan.iter().zip(label).map(|(p, l)| (0..3).map(|k| (p[k] - l[k]).powi(2)).sum::<f64>()).sum();
+    sum / label.len() as f64
+}
+
+/// An episode's labels, one per recorded step.
+pub fn labels(episode: &EpisodeRecord) -> Vec<Waypoints> {
+    episode
+        .steps
+        .iter()
+        .map(|s| s.trajectory.waypoints.iter().map(|w| [w.x, w.y, w.theta]).collect())
+        .collect()
+}
+
+/// The element-wise mean of equally long trajectories (the constant plan with the least mean
+/// `L_act` over them). Empty for no trajectories.
+pub fn mean_trajectory(trajectories: &[&Waypoints]) -> Waypoints {
+    let Some(first) = trajectories.first() else { return Vec::new() };
+    let n = trajectories.len() as f64;
+    (0..first.len())
+        .map(|k| std::array::from_fn(|c| trajectories.iter().map(|t| t[k][c]).sum::<f64>() / n))
+        .collect()
+}
+
+/// Mean `L_act` over a set of steps: the planner's and the split's mean trajectory's.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct OpenLoopScore {
+    pub steps: usize,
+    pub l_act: f64,
+    pub l_act_mean_trajectory: f64,
+}
+
+impl OpenLoopScore {
+    fn add(&mut self, planned: f64, mean: f64) {
+        // Running means, so that the fields are means at every point.
+        self.steps += 1;
+        let n = self.steps as f64;
+        self.l_act += (planned - self.l_act) / n;
+        self.l_act_mean_trajectory += (mean - self.l_act_mean_trajectory) / n;
+    }
+}
+
+/// `eval open-loop`'s report (`report.json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct OpenLoopReport {
+    pub split: String,
+    pub episodes: usize,
+    pub all: OpenLoopScore,
+    pub by_task: BTreeMap<String, OpenLoopScore>,
+}
+
+/// Scores `plan_episode` (one plan per recorded step of the episode it is given) on `episodes`,
+/// the records of split `split`.
+pub fn score(
+    split: &str,
+    episodes: &[EpisodeRecord],
+    mut plan_episode: impl FnMut(&EpisodeRecord) -> Result<Vec<Waypoints>>,
+) -> Result<OpenLoopReport> {
+    if episodes.is_empty() {
+        bail!("split {split:?} has no episodes to score");
+    }
+    let per_episode: Vec<Vec<Waypoints>> = episodes.iter().map(labels).collect();
+    let mean = mean_trajectory(&per_episode.iter().flatten().collect::<Vec<_>>());
+    let (mut all, mut by_task) = (OpenLoopScore::default(), BTreeMap::<String, OpenLoopScore>::new());
+    for (episode, labels) in episodes.iter().zip(&per_episode) {
+        let plans = plan_episode(episode)?;
+        if plans.len() != labels.len() {
+            bail!("episode {}: {} plans for {} steps", episode.episode_id, plans.len(), labels.len());
+        }
+        let task = by_task.entry(episode.task.name().to_owned()).or_default();
+        for (step, (plan, label)) in plans.iter().zip(labels).enumerate() {
+            if plan.len() != label.len() {
+                bail!(
+                    "episode {} step {step}: a plan of {} waypoints for a label of {}",
+                    episode.episode_id,
+                    plan.len(),
+                    label.len()
+                );
+            }
+            let (planned, baseline) = (act_loss(plan, label), act_loss(&mean, label));
+            all.add(planned, baseline);
+            task.add(planned, baseline);
+        }
+    }
+    Ok(OpenLoopReport { split: split.to_owned(), episodes: episodes.len(), all, by_task })
+}
+
+/// SPAN-Nav's plans for a recorded episode: one planner session (the training prompt) fed the
+/// recorded frames of `dataset`, with the goal restated from each step's pose as in training.
+pub fn plan_recorded(bundle: &Bundle, dataset: &Dataset, episode: &EpisodeRecord) -> Result<Vec<Waypoints>> {
+    let prefix = bundle.tokenizer.encode(&nav_prefix(&episode.instruction))?;
+    let mut session = PlannerSession::new(&bundle.model, prefix, episode_seed(&episode.episode_id));
+    let mut plans = Vec::with_capacity(episode.steps.len());
+    for (index, step) in episode.steps.iter().enumerate() {
+        let frames = step
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(camera, frame)| dataset.load_frame(frame, camera))
+            .collect::<Result<Vec<_>, _>>()?;
+        let suffix = step_suffix(&bundle.config.span_nav, episode.task, episode.goal, &step.pose);
+        let plan = session
+            .step_images(&frames, &bundle.tokenizer.encode(&suffix)?, &bundle.processor)
+            .with_context(|| format!("episode {} step {index}", episode.episode_id))?;
+        plans.push(plan.trajectory.iter().map(|w| w.map(f64::from)).collect());
+    }
+    Ok(plans)
+}
+
+/// The table `eval open-loop` prints: one row per task and one for the split.
+pub fn table(report: &OpenLoopReport) -> String {
+    let mut out = format!(
+        "open loop: split {}, {} episodes\n{:<10} {:>6} {:>8} {:>14}\n",
+        report.split, report.episodes, "task", "steps", "L_act", "mean-traj L_act"
+    );
+    for (task, s) in report.by_task.iter().chain([(&"all".to_owned(), &report.all)]) {
+        out += &format!("{task:<10} {:>6} {:>8.4} {:>14.4}\n", s.steps, s.l_act, s.l_act_mean_trajectory);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn act_loss_is_the_mean_over_waypoints_of_the_squared_distance() {
+        let plan = [[1.0, 0.0, 0.0], [2.0, 0.0, 0.5]];
+        let label = [[1.0, 1.0, 0.0], [2.0, -2.0, 0.0]];
+        // (0 + 1 + 0 + 0 + 4 + 0.25) / 2
+        assert!((act_loss(&plan, &label) - 2.625).abs() < 1e-12);
+        assert_eq!(act_loss(&label, &label), 0.0);
+    }
+
+    #[test]
+    fn the_mean_trajectory_has_the_least_loss_of_constant_plans() {
+        let a = vec![[0.0, 1.0, 0.0], [1.0, 2.0, 0.5]];
+        let b = vec![[2.0, -1.0, 1.0], [3.0, 0.0, -0.5]];
+        let mean = mean_trajectory(&[&a, &b]);
+        assert_eq!(mean, vec![[1.0, 0.0, 0.5], [2.0, 1.0, 0.0]]);
+        let total = |p: &Waypoints| act_loss(p, &a) + act_loss(p, &b);
+        for shifted in [vec![[1.1, 0.0, 0.5], [2.0, 1.0, 0.0]], a.clone(), b.clone()] {
+            assert!(total(&mean) < total(&shifted));
+        }
+        assert!(mean_trajectory(&[]).is_empty());
+    }
+}
