@@ -299,6 +299,30 @@ mod tests {
     }
 
     #[test]
+    fn w_o_stage_two_trains_the_full_model_s_stage_one() {
+        let args = AblateArgs { seeds: 1, stage1_steps: None, stage2_steps: None, only: vec![] };
+        let all = variants();
+        let config =
+            |name: &str| variant_config(&base(), all.iter().find(|v| v.name == name).unwrap(), 0, &args);
+        assert_eq!(config("full").unwrap(), config("w/o stage II").unwrap());
+        assert_ne!(config("full").unwrap(), config("w/o CoT").unwrap());
+    }
+
+    #[test]
+    fn a_row_gives_each_column_over_the_seeds_that_have_it() {
+        let seeds = [json!({"sr": 0.5, "ne": 2.0}), json!({"sr": 1.0, "ne": 4.0, "occupancy_iou": null})];
+        let row = Row::over_seeds("v", &seeds);
+        let (sr, ne) = (mean_spread(&[0.5, 1.0]), mean_spread(&[2.0, 4.0]));
+        assert_eq!(row.cells, vec![None, Some(sr), None, Some(ne), None]);
+        assert_eq!(
+            row.markdown(),
+            format!("| v | - | 0.750 ± {:.3} | - | 3.000 ± {:.3} | - |\n", sr.1, ne.1)
+        );
+        assert_eq!(row.json()["sr"]["mean"], 0.75);
+        assert_eq!(row.json()["spl"], Value::Null);
+    }
+
+    #[test]
     fn spread_is_the_sample_standard_deviation() {
         assert_eq!(mean_spread(&[0.5]), (0.5, 0.0));
         let (m, s) = mean_spread(&[1.0, 2.0, 3.0, 4.0]);

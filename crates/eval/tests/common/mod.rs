@@ -19,10 +19,9 @@ pub fn random_bundle(root: &Path, grid: GridSpec, dir: &Path, device: &Device) -
         grid: [x, y],
         channels: 8,
         channel_mult: vec![1, 2],
-        res_blocks: 1,
         latent_dim: 4,
         codes: 16,
-        beta: 1.0,
+        ..VqVaeConfig::default()
     };
     let mut span = SpanNavConfig::default();
     span.projector.width = 16;
