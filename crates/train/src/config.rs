@@ -70,25 +70,18 @@ impl Default for TokenizerConfig {
     }
 }
 
-/// The co-training mixer's weights: of the navigation tasks in a batch (0 leaves a task out),
-/// and of each episode's first steps within its task.
+/// Relative weights of the navigation tasks in a batch (0 leaves a task out).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TaskMix {
     pub pointgoal: f64,
     pub vln: f64,
     pub urban: f64,
-    /// How many of each episode's first recorded steps count as its start (0: none).
-    pub start_steps: usize,
-    /// The sampling weight of a start step relative to the other steps (1: all alike). At the
-    /// start the robot turns from a random heading towards its route, the rows whose plan most
-    /// depends on reading the goal; later steps mostly continue ahead.
-    pub start_weight: f64,
 }
 
 impl Default for TaskMix {
     fn default() -> Self {
-        Self { pointgoal: 1.0, vln: 1.0, urban: 1.0, start_steps: 0, start_weight: 1.0 }
+        Self { pointgoal: 1.0, vln: 1.0, urban: 1.0 }
     }
 }
 
@@ -265,7 +258,6 @@ impl Validate for StageRun {
         if mix.iter().all(|&(_, w)| w == 0.0) {
             return Err(Invalid::new("mix", "at least one task needs a weight > 0"));
         }
-        data::config::require_positive("mix.start_weight", self.mix.start_weight)?;
         let l = &self.loss;
         require_weights(&[
             ("loss.occ", l.occ),
@@ -330,7 +322,5 @@ mod tests {
         assert!(err.contains("vqvae.model.channels") && err.contains("36 channels"), "{err}");
         let err = parse("dataset = \"d\"\n[vqvae]\nbatch_size = 0\n").unwrap_err();
         assert!(err.contains("vqvae.batch_size"), "{err}");
-        let err = parse("dataset = \"d\"\n[stage1.mix]\nstart_steps = 3\nstart_weight = 0.0\n").unwrap_err();
-        assert!(err.contains("stage1.mix.start_weight"), "{err}");
     }
 }

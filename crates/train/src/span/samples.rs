@@ -3,9 +3,7 @@
 //!
 //! **The mixer.** Batch `k` of micro-batch `j` at optimizer step `s` is a pure function of
 //! `(seed, s, j)`: each navigation row picks a task with probability proportional to its
-//! `mix` weight (among the tasks that have rows) and then a row of that task, uniformly or, with
-//! `mix.start_weight ≠ 1`, each of an episode's first `mix.start_steps` steps with that weight
-//! relative to the others; each QA
+//! `mix` weight (among the tasks that have rows) and then a row of that task uniformly; each QA
 //! row picks a QA record uniformly; each navigation row's history frames are drawn by
 //! `span_nav::history::sample_history`. Drawing with replacement from a generator keyed by the
 //! step makes `--resume` reproduce the uninterrupted run without storing a data cursor.
@@ -131,11 +129,9 @@ impl Corpus {
     }
 
     /// `count` navigation rows for micro-batch `(step, micro)`.
-    /// `starts` is `(mix.start_steps, mix.start_weight)`.
     pub fn draw_nav(
         &self,
         tasks: &[(TaskKind, f64)],
-        starts: (usize, f64),
         history: &HistoryConfig,
         count: usize,
         rng: &mut Rng,
@@ -149,7 +145,7 @@ impl Corpus {
                     pick < 0.0
                 });
                 let rows = &self.by_task[&task.unwrap_or(&tasks[tasks.len() - 1]).0];
-                let row = draw_row(rows, starts, rng);
+                let row = rows[rng.below(rows.len() as u64) as usize];
                 let seed = rng.next_u64();
                 DrawnNav {
                     row,
@@ -168,59 +164,7 @@ impl Corpus {
     }
 }
 
-/// One of `rows` (an episode's steps in order, episode after episode): uniformly when
-/// `start_weight` is 1, else with steps `< start_steps` weighted `start_weight` against 1.
-fn draw_row(rows: &[NavRow], (start_steps, start_weight): (usize, f64), rng: &mut Rng) -> NavRow {
-    if start_weight == 1.0 || start_steps == 0 {
-        return rows[rng.below(rows.len() as u64) as usize];
-    }
-    let (starts, rest): (Vec<&NavRow>, Vec<&NavRow>) = rows.iter().partition(|r| r.step < start_steps);
-    let start_mass = starts.len() as f64 * start_weight;
-    let u = rng.unit() * (start_mass + rest.len() as f64);
-    // Within each group every row covers an equal share of the interval.
-    let (group, at) =
-        if u < start_mass || rest.is_empty() { (&starts, u / start_weight) } else { (&rest, u - start_mass) };
-    *group[(at as usize).min(group.len() - 1)]
-}
-
 /// The generator of micro-batch `micro` of optimizer step `step`.
 pub fn batch_rng(seed: u64, step: u64, micro: usize) -> Rng {
     Rng::new(seed).fork(step).fork(micro as u64)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn rows() -> Vec<NavRow> {
-        (0..2).flat_map(|episode| (0..5).map(move |step| NavRow { episode, step })).collect()
-    }
-
-    #[test]
-    fn without_a_start_weight_rows_are_drawn_uniformly_as_before() {
-        let (mut a, mut b) = (Rng::new(9), Rng::new(9));
-        for _ in 0..50 {
-            let uniform = rows()[b.below(10) as usize];
-            assert_eq!(draw_row(&rows(), (2, 1.0), &mut a), uniform);
-        }
-    }
-
-    #[test]
-    fn start_steps_are_drawn_with_their_weight() {
-        // 2 start rows of weight 4 against 8 others of weight 1: each start row 4/16, each other 1/16.
-        let mut rng = Rng::new(5);
-        let draws = 40_000;
-        let mut seen = [[0usize; 5]; 2];
-        for _ in 0..draws {
-            let r = draw_row(&rows(), (1, 4.0), &mut rng);
-            seen[r.episode][r.step] += 1;
-        }
-        for (episode, counts) in seen.iter().enumerate() {
-            for (step, &n) in counts.iter().enumerate() {
-                let expected = if step == 0 { 0.25 } else { 1.0 / 16.0 };
-                let p = n as f64 / draws as f64;
-                assert!((p - expected).abs() < 0.01, "episode {episode} step {step}: {p} vs {expected}");
-            }
-        }
-    }
 }

@@ -373,8 +373,7 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         let mut accumulator = GradientsAccumulator::<SpanNav>::new();
         for micro in 0..sc.grad_accum {
             let mut rng = batch_rng(config.seed, step, micro);
-            let starts = (sc.mix.start_steps, sc.mix.start_weight);
-            let drawn = corpus.draw_nav(&tasks, starts, &config.span_nav.history, sc.batch_size, &mut rng);
+            let drawn = corpus.draw_nav(&tasks, &config.span_nav.history, sc.batch_size, &mut rng);
             let qa_rows = corpus.draw_qa(sc.qa_batch_size, &mut rng);
             let nav = inputs.nav(&model, &drawn, &device)?;
             let out = model.forward(&nav.inputs, nav.occupancy.as_ref(), stage.forcing())?;
@@ -510,8 +509,7 @@ fn validate(
     let mut done = 0;
     while done < sc.val_rows {
         let n = sc.batch_size.min(sc.val_rows - done);
-        // Validation rows follow the split's own distribution of steps.
-        let drawn = inputs.corpus.draw_nav(&tasks, (0, 1.0), &config.span_nav.history, n, &mut rng);
+        let drawn = inputs.corpus.draw_nav(&tasks, &config.span_nav.history, n, &mut rng);
         let nav = inputs.nav(model, &drawn, device)?;
         let out = model.forward(&nav.inputs, None, Forcing::Student)?;
         act += f64::from(super::losses::action_loss(&out.trajectory, &nav.trajectories).into_scalar::<f32>());
