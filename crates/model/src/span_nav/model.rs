@@ -118,7 +118,8 @@ pub struct NavOutput {
     pub z_out: Option<Tensor<4>>,
     /// `[B, Z, X, Y]`: `Dec(z_out)` (of its quantization in the discrete variant).
     pub occupancy_logits: Option<Tensor<4>>,
-    /// `[A, C_z, x, y]`: `Enc(O_GT)` of the annotated rows, detached (the latent loss target).
+    /// `[A, C_z, x, y]`: `Enc(O_GT)` of the annotated rows, a constant computed without autodiff
+    /// (the latent loss target).
     pub z_target: Option<Tensor<4>>,
     /// Discrete variant: the VQ loss of quantizing `z_out`.
     pub vq_loss: Option<Tensor<1>>,
@@ -536,7 +537,10 @@ impl SpanNav {
                 vq_loss: None,
             });
         };
-        let z_target = occupancy.map(|o| spatial.occ.encode(o.grids.clone()).detach());
+        // The target is a constant: encoded without autodiff. A detached encode would leave an
+        // unreachable graph that burn never frees (tracel-ai/burn#4970) whenever the encoder is
+        // not also used on a path to the loss (w/o CoT): memory and step time then grew each step.
+        let z_target = occupancy.map(|o| spatial.occ.valid().encode(o.grids.clone().inner()));
         let query_start = e.layout.columns(|s| matches!(s, Slot::SpatialQuery(_)))[0];
         if !self.config.cot {
             let h = self.run(&e, 0..s, None, None);
