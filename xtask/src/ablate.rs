@@ -6,7 +6,8 @@
 //! baselines' rows and the open-loop score of the mean trajectory for reference.
 //!
 //! Everything goes under `runs/ablate/<variant>/seed-<k>/` (`config.toml`, `stage1`, `stage2`,
-//! `bundle`, `eval`, `open-loop.json`), reused when present (w/o stage II uses the full model's
+//! `bundle`, `eval`, `open-loop.json`), reused when present (a killed stage resumes from its
+//! last checkpoint; w/o stage II uses the full model's
 //! stage 1 when both run: their configs are the same), the baselines under
 //! `runs/ablate/{privileged,straight}`, and the table into `runs/ablate/table.md` and
 //! `table.json`. The data and the VQ-VAE are the demo's (`data/tiny`, `runs/vqvae`).
@@ -78,6 +79,50 @@ fn run(root: &Path, step: &str, args: &[&str]) -> Result<()> {
         bail!("{step} failed ({status})");
     }
     Ok(())
+}
+
+/// What a stage's run directory asks for.
+#[derive(Debug, PartialEq, Eq)]
+enum StageState {
+    /// Finished (`report.json`).
+    Done,
+    /// Stopped after a checkpoint: `--resume` continues it exactly.
+    Resume,
+    /// Absent, or stopped before its first checkpoint (removed and started again).
+    Fresh,
+}
+
+fn stage_state(out: &Path) -> StageState {
+    // A complete checkpoint is `checkpoints/step-<digits>` (`train::checkpoint`); staging
+    // directories of interrupted saves carry a suffix.
+    let complete = |name: &str| {
+        name.strip_prefix("step-").is_some_and(|d| !d.is_empty() && d.bytes().all(|b| b.is_ascii_digit()))
+    };
+    let has_checkpoint = std::fs::read_dir(out.join("checkpoints"))
+        .is_ok_and(|entries| entries.flatten().any(|e| complete(&e.file_name().to_string_lossy())));
+    match (out.join("report.json").exists(), has_checkpoint) {
+        (true, _) => StageState::Done,
+        (false, true) => StageState::Resume,
+        (false, false) => StageState::Fresh,
+    }
+}
+
+/// Runs the training command `args` into `out` unless it finished there, resuming a run that was
+/// stopped (a killed `ablate`) from its last checkpoint.
+fn train_stage(root: &Path, step: &str, args: &[&str], out: &str) -> Result<()> {
+    let dir = Path::new(out);
+    match stage_state(dir) {
+        StageState::Done => Ok(()),
+        StageState::Resume => {
+            run(root, &format!("{step} (resumed)"), &[args, &["--resume", "--out", out]].concat())
+        }
+        StageState::Fresh => {
+            if dir.exists() {
+                std::fs::remove_dir_all(dir).with_context(|| format!("{out}: cannot remove"))?;
+            }
+            run(root, step, &[args, &["--out", out]].concat())
+        }
+    }
 }
 
 fn read_json(path: &Path) -> Result<Value> {
@@ -194,19 +239,11 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
             // A variant whose config equals an earlier one's (w/o stage II and full) shares its stage 1.
             let s1 = stage1_runs.get(&text).cloned().unwrap_or_else(|| rel("stage1"));
             let (s2, bundle, eval) = (rel("stage2"), rel("bundle"), rel("eval"));
-            if !Path::new(&s1).join("report.json").exists() {
-                run(
-                    root,
-                    &format!("{tag}: stage1"),
-                    &["train", "stage1", "--config", &config, "--out", &s1],
-                )?;
-            }
+            train_stage(root, &format!("{tag}: stage1"), &["train", "stage1", "--config", &config], &s1)?;
             stage1_runs.entry(text).or_insert_with(|| s1.clone());
             let last = if variant.stage2 {
-                if !Path::new(&s2).join("report.json").exists() {
-                    let args = ["train", "stage2", "--config", &config, "--from", &s1, "--out", &s2];
-                    run(root, &format!("{tag}: stage2"), &args)?;
-                }
+                let args = ["train", "stage2", "--config", &config, "--from", &s1];
+                train_stage(root, &format!("{tag}: stage2"), &args, &s2)?;
                 &s2
             } else {
                 &s1
@@ -320,6 +357,21 @@ mod tests {
         );
         assert_eq!(row.json()["sr"]["mean"], 0.75);
         assert_eq!(row.json()["spl"], Value::Null);
+    }
+
+    #[test]
+    fn a_stopped_stage_resumes_after_a_checkpoint_and_restarts_before_one() {
+        let tmp = std::env::temp_dir().join(format!("ablate-stage-state-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        assert_eq!(stage_state(&tmp), StageState::Fresh);
+        std::fs::create_dir_all(tmp.join("checkpoints/step-00000050.partial")).unwrap();
+        std::fs::write(tmp.join("config.toml"), "").unwrap();
+        assert_eq!(stage_state(&tmp), StageState::Fresh, "an unfinished save is no checkpoint");
+        std::fs::create_dir_all(tmp.join("checkpoints/step-00000050")).unwrap();
+        assert_eq!(stage_state(&tmp), StageState::Resume);
+        std::fs::write(tmp.join("report.json"), "{}").unwrap();
+        assert_eq!(stage_state(&tmp), StageState::Done);
+        std::fs::remove_dir_all(&tmp).unwrap();
     }
 
     #[test]
