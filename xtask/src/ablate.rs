@@ -19,7 +19,7 @@ use anyhow::{Context, Result, bail};
 use serde_json::{Value, json};
 use toml::Table;
 
-use crate::{build_release, run_binary};
+use crate::{build_release, read_json, run_binary};
 
 /// A variant: its name and its changes to the tiny config, as (table path, key, value).
 struct Variant {
@@ -123,11 +123,6 @@ fn train_stage(root: &Path, step: &str, args: &[&str], out: &str) -> Result<()> 
             run(root, step, &[args, &["--out", out]].concat())
         }
     }
-}
-
-fn read_json(path: &Path) -> Result<Value> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
 }
 
 /// The tiny config with `variant`'s changes, `seed` and the step counts.

@@ -192,12 +192,7 @@ fn demo(fresh: bool) -> Result<()> {
             None => println!("{name:<14}  (reused)"),
         }
     }
-    let report = |dir: &str| -> Result<Value> {
-        let path = root.join(dir).join("report.json");
-        let text =
-            std::fs::read_to_string(&path).with_context(|| format!("{}: cannot read", path.display()))?;
-        Ok(serde_json::from_str(&text)?)
-    };
+    let report = |dir: &str| read_json(&root.join(dir).join("report.json"));
     let vq = report("runs/vqvae")?;
     println!("vqvae:  val IoU {:.4} continuous, {:.4} quantized", vq["val_iou"], vq["val_iou_quantized"]);
     for dir in ["runs/stage1", "runs/stage2"] {
@@ -326,9 +321,10 @@ fn collect_results(
     Ok(())
 }
 
+/// A JSON file (a run's `report.json`, criterion's results).
 fn read_json(path: &Path) -> Result<Value> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
 }
 
 fn read_result(benchmark: &Path) -> Result<(String, String, String)> {
