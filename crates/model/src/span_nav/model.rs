@@ -540,7 +540,7 @@ impl SpanNav {
         // The target is a constant: encoded without autodiff. A detached encode would leave an
         // unreachable graph that burn never frees (tracel-ai/burn#4970) whenever the encoder is
         // not also used on a path to the loss (w/o CoT): memory and step time then grew each step.
-        let z_target = occupancy.map(|o| spatial.occ.valid().encode(o.grids.clone().inner()));
+        let z_target = occupancy.map(|o| spatial.occ.encoder.valid().forward(o.grids.clone().inner()));
         let query_start = e.layout.columns(|s| matches!(s, Slot::SpatialQuery(_)))[0];
         if !self.config.cot {
             let h = self.run(&e, 0..s, None, None);
