@@ -114,12 +114,7 @@ pub fn plan_recorded(bundle: &Bundle, dataset: &Dataset, episode: &EpisodeRecord
     let mut session = PlannerSession::new(&bundle.model, prefix, episode_seed(&episode.episode_id));
     let mut plans = Vec::with_capacity(episode.steps.len());
     for (index, step) in episode.steps.iter().enumerate() {
-        let frames = step
-            .frames
-            .iter()
-            .enumerate()
-            .map(|(camera, frame)| dataset.load_frame(frame, camera))
-            .collect::<Result<Vec<_>, _>>()?;
+        let frames = dataset.load_step_frames(step)?;
         let suffix = step_suffix(&bundle.config.span_nav, episode.task, episode.goal, &step.pose);
         let plan = session
             .step_images(&frames, &bundle.tokenizer.encode(&suffix)?, &bundle.processor)

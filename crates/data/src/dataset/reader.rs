@@ -10,7 +10,7 @@ use rayon::prelude::*;
 
 use super::error::{DatasetError, Location};
 use super::manifest::Manifest;
-use super::records::{EpisodeRecord, QaRecord, Record, RecordRules, is_relative_inside};
+use super::records::{EpisodeRecord, QaRecord, Record, RecordRules, StepRecord, is_relative_inside};
 use super::shard::OccupancyStore;
 use super::{EPISODES_FILE, MANIFEST_FILE, QA_FILE};
 use crate::occupancy::OccupancyGrid;
@@ -98,6 +98,11 @@ impl Dataset {
             grid.write_dense(chunk).expect("chunk sized from the manifest's grid");
             Ok(())
         })
+    }
+
+    /// Loads a step's frames, one per camera in the manifest's order (`load_frame` each).
+    pub fn load_step_frames(&self, step: &StepRecord) -> Result<Vec<RgbImage>, DatasetError> {
+        step.frames.iter().enumerate().map(|(camera, frame)| self.load_frame(frame, camera)).collect()
     }
 
     /// Loads a frame referenced by a record and checks it has camera `camera`'s size.

@@ -55,9 +55,7 @@ impl Inputs<'_> {
             let episode = &self.corpus.episodes[d.row.episode];
             let mut images = Vec::new();
             for &s in d.history.iter().chain([&d.row.step]) {
-                for (camera, frame) in episode.steps[s].frames.iter().enumerate() {
-                    images.push(self.dataset.load_frame(frame, camera)?);
-                }
+                images.extend(self.dataset.load_step_frames(&episode.steps[s])?);
             }
             visuals.push(self.preprocess(&images, device)?);
         }
