@@ -1,5 +1,10 @@
 //! `Trajectory`: `M` waypoints `(x, y, θ)` in the robot frame at the current step, each a
 //! displacement in metres and a heading change in radians (the paper's `T_t = {a_{t,m}}`).
+//!
+//! The heading change is the robot's accumulated turning along the path, not wrapped to
+//! `(−π, π]`: a path that turns 190° to the left ends at `θ ≈ 3.32`, not `−2.97`. So `θ`
+//! varies continuously with the path, and a path on the left never gets the negative heading
+//! of one on the right, which a regression on `(x, y, θ)` could not learn.
 
 use serde::{Deserialize, Serialize};
 
@@ -52,7 +57,8 @@ impl Trajectory {
     ///
     /// Waypoint `m` (1-based, `m = 1..=count`) lies at arc length `m · spacing` along the path
     /// measured from `path[0]`; its position is interpolated linearly on the path's segments and
-    /// its heading along the shortest arc between the segment's end headings. A path shorter than
+    /// its heading along the shortest arc between the segment's end headings, accumulated from
+    /// `origin`'s heading (the first pose turns the shortest way from it). A path shorter than
     /// `count · spacing` is padded with its last pose: the robot stops there.
     pub fn from_world_path(
         origin: &Pose2,
@@ -70,29 +76,35 @@ impl Trajectory {
         if let Some((index, pose)) = path.iter().enumerate().find(|(_, p)| !p.is_finite()) {
             return Err(TrajectoryError::NonFinite { index, pose: *pose });
         }
+        // Each path pose's heading relative to `origin`, unwrapped along the path.
+        let mut turned = Vec::with_capacity(path.len());
+        let mut previous = origin.yaw;
+        let mut total = 0.0;
+        for pose in path {
+            total += wrap_angle(pose.yaw - previous);
+            previous = pose.yaw;
+            turned.push(total);
+        }
         let mut waypoints = Vec::with_capacity(count);
         let mut segment = 0; // path[segment] → path[segment + 1] holds the next target
         let mut travelled = 0.0; // arc length at path[segment]
         for m in 1..=count {
             let target = m as f64 * spacing;
-            let mut world = *last;
+            let (mut world, mut theta) = (*last, *turned.last().expect("the path is not empty"));
             while segment + 1 < path.len() {
                 let (a, b) = (&path[segment], &path[segment + 1]);
                 let length = a.distance(b);
                 if travelled + length >= target && length > 0.0 {
                     let f = (target - travelled) / length;
-                    world = Pose2::new(
-                        a.x + f * (b.x - a.x),
-                        a.y + f * (b.y - a.y),
-                        a.yaw + f * wrap_angle(b.yaw - a.yaw),
-                    );
+                    theta = turned[segment] + f * (turned[segment + 1] - turned[segment]);
+                    world = Pose2::new(a.x + f * (b.x - a.x), a.y + f * (b.y - a.y), origin.yaw + theta);
                     break;
                 }
                 travelled += length;
                 segment += 1;
             }
             let relative = world.relative_to(origin);
-            waypoints.push(Waypoint { x: relative.x, y: relative.y, theta: relative.yaw });
+            waypoints.push(Waypoint { x: relative.x, y: relative.y, theta });
         }
         Ok(Self { waypoints })
     }

@@ -151,7 +151,7 @@ fn bad_data_configs_are_named_errors() {
     std::fs::write(&path, "[indoor]\nwidht = 3.0\n").unwrap();
     let err = data::config::load_toml::<DataConfig>(&path).unwrap_err().to_string();
     assert!(err.contains("unknown field `widht`"), "{err}");
-    for name in ["tiny.toml", "standard.toml"] {
+    for name in ["tiny.toml", "small.toml", "standard.toml"] {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/data").join(name);
         data::config::load_toml::<DataConfig>(&path).unwrap();
     }

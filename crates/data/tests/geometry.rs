@@ -313,6 +313,27 @@ fn straight_path_resamples_exactly() {
 }
 
 #[test]
+fn the_heading_change_accumulates_past_half_a_turn() {
+    // Three quarters of the unit circle about (0, 1), counter-clockwise, heading along it: at arc
+    // length s the robot has turned s radians, past π from s = 3.14 on (no jump to −π).
+    let path: Vec<Pose2> = (0..=400)
+        .map(|i| {
+            let phi = 1.5 * PI * i as f64 / 400.0;
+            Pose2::new(phi.sin(), 1.0 - phi.cos(), wrap_angle(phi))
+        })
+        .collect();
+    let t = Trajectory::from_world_path(&Pose2::default(), &path, 0.5, 8).unwrap();
+    for (m, w) in t.waypoints.iter().enumerate() {
+        let s = 0.5 * (m + 1) as f64;
+        assert!((w.theta - s).abs() < 1e-3, "waypoint {m}: θ {} after turning {s}", w.theta);
+    }
+    // A path that turns right from the start goes negative, however far it turns.
+    let mirrored: Vec<Pose2> = path.iter().map(|p| Pose2::new(p.x, -p.y, -p.yaw)).collect();
+    let t = Trajectory::from_world_path(&Pose2::default(), &mirrored, 0.5, 8).unwrap();
+    assert!((t.waypoints[7].theta + 4.0).abs() < 1e-3, "{:?}", t.waypoints[7]);
+}
+
+#[test]
 fn trajectory_rejects_bad_input() {
     let origin = Pose2::default();
     assert!(Trajectory::from_world_path(&origin, &[], 0.25, 8).is_err());

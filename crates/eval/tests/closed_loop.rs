@@ -154,3 +154,14 @@ fn span_nav_from_a_bundle_runs_in_the_loop_deterministically() {
     other.x.max += 1.0;
     assert!(SpanNavPolicy::new(&bundle, other).is_err());
 }
+
+#[test]
+fn the_small_benchmark_is_the_tiny_one_on_the_small_world() {
+    let tiny: ClosedLoopConfig = load_toml(&root().join("configs/eval/tiny.toml")).unwrap();
+    let mut small: ClosedLoopConfig = load_toml(&root().join("configs/eval/small.toml")).unwrap();
+    assert_eq!(small.data, Path::new("configs/data/small.toml"));
+    let data: DataConfig = load_toml(&root().join(&small.data)).unwrap();
+    assert_eq!((data.test_scenes, data.episodes_per_scene), (2, 6));
+    small.data = tiny.data.clone();
+    assert_eq!(small, tiny);
+}

@@ -183,6 +183,9 @@ pub struct VqVaeRun {
     pub batch_size: usize,
     /// Passes over the training split; the schedule spans them all.
     pub epochs: u64,
+    /// When set, the run's length in steps instead of `epochs` passes (the schedule spans them;
+    /// the last pass may be partial). For datasets larger than the pretraining needs.
+    pub steps: Option<u64>,
     /// Steps between `metrics.jsonl` records (each the mean over its window).
     pub log_every: u64,
     pub checkpoint_every: u64,
@@ -200,6 +203,7 @@ impl Default for VqVaeRun {
         Self {
             batch_size: 8,
             epochs: 20,
+            steps: None,
             log_every: 10,
             checkpoint_every: 500,
             keep_checkpoints: 3,
@@ -232,6 +236,7 @@ impl Validate for VqVaeRun {
         require_counts(&[
             ("batch_size", self.batch_size as u64),
             ("epochs", self.epochs),
+            ("steps", self.steps.unwrap_or(1)),
             ("log_every", self.log_every),
             ("checkpoint_every", self.checkpoint_every),
             ("keep_checkpoints", self.keep_checkpoints as u64),
@@ -322,5 +327,7 @@ mod tests {
         assert!(err.contains("vqvae.model.channels") && err.contains("36 channels"), "{err}");
         let err = parse("dataset = \"d\"\n[vqvae]\nbatch_size = 0\n").unwrap_err();
         assert!(err.contains("vqvae.batch_size"), "{err}");
+        let err = parse("dataset = \"d\"\n[vqvae]\nsteps = 0\n").unwrap_err();
+        assert!(err.contains("vqvae.steps"), "{err}");
     }
 }

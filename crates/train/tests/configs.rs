@@ -38,3 +38,22 @@ fn the_tiny_config_builds() {
     // The tiny grid's 60 × 40 cells, downsampled twice.
     assert_eq!(model.latent, [32, 15, 10]);
 }
+
+#[test]
+fn the_small_config_is_the_tiny_model_with_longer_schedules_and_larger_batches() {
+    let tiny: TrainConfig = load_toml(&root().join("configs/tiny.toml")).unwrap();
+    let mut small: TrainConfig = load_toml(&root().join("configs/small.toml")).unwrap();
+    assert_eq!(small.dataset, Path::new("data/small"));
+    assert!(small.stage1.steps > tiny.stage1.steps && small.stage2.steps > tiny.stage2.steps);
+    // Undo the documented differences; everything else must be the tiny config's.
+    small.dataset = tiny.dataset.clone();
+    small.vqvae.steps = tiny.vqvae.steps;
+    small.stage1.vqvae_from = tiny.stage1.vqvae_from.clone();
+    for (small, tiny) in [(&mut small.stage1, &tiny.stage1), (&mut small.stage2, &tiny.stage2)] {
+        small.steps = tiny.steps;
+        small.batch_size = tiny.batch_size;
+        small.qa_batch_size = tiny.qa_batch_size;
+        small.checkpoint_every = tiny.checkpoint_every;
+    }
+    assert_eq!(small, tiny);
+}

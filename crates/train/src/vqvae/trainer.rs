@@ -195,7 +195,7 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
         );
     }
     let steps_per_epoch = (train.len() / vq.batch_size) as u64;
-    let total_steps = steps_per_epoch * vq.epochs;
+    let total_steps = vq.steps.unwrap_or(steps_per_epoch * vq.epochs);
     let end = args.max_steps.map_or(total_steps, |m| m.min(total_steps));
     let schedule = vq.optim.schedule(total_steps);
 
