@@ -1,16 +1,19 @@
-//! `cargo xtask ablate`: the paper's ablations on the tiny config. Each variant is the tiny
-//! config with one change, trained (stage 1, stage 2 unless the variant skips it), exported and
-//! evaluated in the closed loop on the test split and open loop on the validation split, once
-//! per seed; the table gives the mean and the spread (sample standard deviation) over seeds of
-//! the occupancy IoU, SR, SPL, NE and the open-loop `L_act`, with the privileged and go-straight
-//! baselines' rows and the open-loop score of the mean trajectory for reference.
+//! `cargo xtask ablate`: the paper's ablations on a base config (`configs/tiny.toml` by default,
+//! `--config configs/small.toml --eval-config configs/eval/small.toml` for the small world).
+//! Each variant is the base config with one change, trained (stage 1, stage 2 unless the variant
+//! skips it), exported and evaluated in the closed loop on the test split and open loop on the
+//! validation split, once per seed; the table gives the mean and the spread (sample standard
+//! deviation) over seeds of the occupancy IoU, SR, SPL, NE and the open-loop `L_act`, with the
+//! privileged and go-straight baselines' rows and the open-loop score of the mean trajectory for
+//! reference.
 //!
-//! Everything goes under `runs/ablate/<variant>/seed-<k>/` (`config.toml`, `stage1`, `stage2`,
-//! `bundle`, `eval`, `open-loop.json`), reused when present (a killed stage resumes from its
-//! last checkpoint; w/o stage II uses the full model's
-//! stage 1 when both run: their configs are the same), the baselines under
-//! `runs/ablate/{privileged,straight}`, and the table into `runs/ablate/table.md` and
-//! `table.json`. The data and the VQ-VAE are the demo's (`data/tiny`, `runs/vqvae`).
+//! Everything goes under `<out>/<variant>/seed-<k>/` (`--out`, by default `runs/ablate`:
+//! `config.toml`, `stage1`, `stage2`, `bundle`, `eval`, `open-loop.json`), reused when present
+//! (a killed stage resumes from its last checkpoint; w/o stage II uses the full model's stage 1
+//! when both run: their configs are the same), the baselines under `<out>/{privileged,straight}`,
+//! and the table into `<out>/table.md` and `table.json`. The data and the VQ-VAE are the base
+//! config's `dataset` and `stage1.vqvae_from` (for the tiny config the demo's `data/tiny` and
+//! `runs/vqvae`).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -60,12 +63,33 @@ fn variants() -> Vec<Variant> {
 
 /// Options of `cargo xtask ablate`.
 pub struct AblateArgs {
+    /// The base training config (its `dataset` and `stage1.vqvae_from` must exist).
+    pub config: String,
+    /// The closed-loop benchmark (`eval closed-loop --config`).
+    pub eval_config: String,
+    /// Where the variants' runs and the table go.
+    pub out: String,
     pub seeds: u64,
     /// Stage step counts instead of the tiny config's (quicker, rougher tables).
     pub stage1_steps: Option<i64>,
     pub stage2_steps: Option<i64>,
     /// Only the variants whose name contains one of these (all when empty).
     pub only: Vec<String>,
+}
+
+impl Default for AblateArgs {
+    /// The tiny config after the demo, two seeds, its step counts, every variant.
+    fn default() -> Self {
+        Self {
+            config: "configs/tiny.toml".into(),
+            eval_config: "configs/eval/tiny.toml".into(),
+            out: "runs/ablate".into(),
+            seeds: 2,
+            stage1_steps: None,
+            stage2_steps: None,
+            only: Vec::new(),
+        }
+    }
 }
 
 fn dir_name(name: &str) -> String {
@@ -142,7 +166,7 @@ fn variant_config(base: &Table, variant: &Variant, seed: u64, args: &AblateArgs)
             at = at
                 .get_mut(part)
                 .and_then(toml::Value::as_table_mut)
-                .with_context(|| format!("configs/tiny.toml has no [{table}] table"))?;
+                .with_context(|| format!("{} has no [{table}] table", args.config))?;
         }
         at.insert(key.into(), value);
     }
@@ -202,20 +226,34 @@ fn mean_spread(values: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
-pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
-    for (needed, step) in [("data/tiny", "data generate"), ("runs/vqvae", "train vqvae")] {
-        if !root.join(needed).exists() {
-            bail!("{needed} is missing: run `cargo xtask demo` first (its {step} step)");
-        }
+/// The base config's dataset and VQ-VAE run, which every variant reuses.
+fn base_inputs<'a>(base: &'a Table, config: &str) -> Result<(&'a str, &'a str)> {
+    let dataset = base.get("dataset").and_then(toml::Value::as_str);
+    let vqvae = base.get("stage1").and_then(|s| s.get("vqvae_from")).and_then(toml::Value::as_str);
+    match (dataset, vqvae) {
+        (Some(d), Some(v)) => Ok((d, v)),
+        _ => bail!("{config}: expected `dataset` and `stage1.vqvae_from` (paths)"),
     }
-    // The demo's set, so that the demo's build is reused.
-    build_release(root, &["data", "train", "eval"])?;
-    let base_path = root.join("configs/tiny.toml");
+}
+
+pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
+    let base_path = root.join(&args.config);
     let base: Table = std::fs::read_to_string(&base_path)
         .with_context(|| format!("{}: cannot read", base_path.display()))?
         .parse()
         .with_context(|| format!("{}: not TOML", base_path.display()))?;
-    let out = root.join("runs/ablate");
+    let (dataset, vqvae) = base_inputs(&base, &args.config)?;
+    for (needed, step) in [(dataset, "data generate"), (vqvae, "train vqvae")] {
+        if !root.join(needed).exists() {
+            bail!(
+                "{needed} (from {}) is missing: run its {step} first (`cargo xtask demo` for the tiny config)",
+                args.config
+            );
+        }
+    }
+    // The demo's set, so that the demo's build is reused.
+    build_release(root, &["data", "train", "eval"])?;
+    let out = root.join(&args.out);
     let (mut rows, mut mean_trajectory) = (Vec::new(), None);
     let mut stage1_runs: HashMap<String, String> = HashMap::new();
     for variant in variants()
@@ -247,7 +285,18 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
                 run(root, &format!("{tag}: export"), &["train", "export", "--from", last, "--out", &bundle])?;
             }
             if !Path::new(&eval).join("report.json").exists() {
-                let args = ["eval", "closed-loop", "--bundle", &bundle, "--split", "test", "--out", &eval];
+                let args = [
+                    "eval",
+                    "closed-loop",
+                    "--bundle",
+                    &bundle,
+                    "--split",
+                    "test",
+                    "--config",
+                    &args.eval_config,
+                    "--out",
+                    &eval,
+                ];
                 run(root, &format!("{tag}: eval"), &args)?;
             }
             let open = rel("open-loop.json");
@@ -258,7 +307,7 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
                     "--bundle",
                     &bundle,
                     "--dataset",
-                    "data/tiny",
+                    dataset,
                     "--split",
                     "val",
                     "--out",
@@ -278,8 +327,19 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
         let eval = out.join(policy);
         if !eval.join("report.json").exists() {
             let dir = eval.to_string_lossy().into_owned();
-            let args = ["eval", "closed-loop", "--policy", policy, "--split", "test", "--out", &dir];
-            run(root, &format!("{policy} baseline"), &args)?;
+            let eval_args = [
+                "eval",
+                "closed-loop",
+                "--policy",
+                policy,
+                "--split",
+                "test",
+                "--config",
+                &args.eval_config,
+                "--out",
+                &dir,
+            ];
+            run(root, &format!("{policy} baseline"), &eval_args)?;
         }
         rows.push(Row::over_seeds(policy, &[read_json(&eval.join("report.json"))?["all"].clone()]));
     }
@@ -288,8 +348,10 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
     });
     let headings: Vec<&str> = COLUMNS.iter().map(|(_, heading)| *heading).collect();
     let mut table = format!(
-        "Ablations on the tiny config, closed loop on the test split, {} seed(s); mean ± sample std over seeds; \
-         open-loop L_act on the validation split (`eval open-loop`).{reference}\n\n| variant | {} |\n|---|{}\n",
+        "Ablations on {}, closed loop on the test split ({}), {} seed(s); mean ± sample std over seeds; \
+         open-loop L_act on the validation split of {dataset} (`eval open-loop`).{reference}\n\n| variant | {} |\n|---|{}\n",
+        args.config,
+        args.eval_config,
         args.seeds,
         headings.join(" | "),
         "---|".repeat(headings.len())
@@ -316,7 +378,7 @@ mod tests {
 
     #[test]
     fn a_variant_changes_its_keys_the_seed_and_the_steps_only() {
-        let args = AblateArgs { seeds: 2, stage1_steps: Some(7), stage2_steps: None, only: vec![] };
+        let args = AblateArgs { stage1_steps: Some(7), ..AblateArgs::default() };
         let all = variants();
         let cot = all.iter().find(|v| v.name == "w/o CoT").unwrap();
         let config: Table = variant_config(&base(), cot, 1, &args).unwrap().parse().unwrap();
@@ -327,12 +389,25 @@ mod tests {
         assert_eq!(config["span_nav"]["occupancy"], base()["span_nav"]["occupancy"]);
         let bad = Variant { name: "bad", changes: vec![("nowhere", "x", 1.into())], stage2: true };
         let e = variant_config(&base(), &bad, 0, &args).unwrap_err().to_string();
-        assert!(e.contains("[nowhere]"), "{e}");
+        assert!(e.contains("configs/tiny.toml") && e.contains("[nowhere]"), "{e}");
+    }
+
+    #[test]
+    fn the_base_config_names_the_dataset_and_the_vq_vae_the_variants_reuse() {
+        assert_eq!(base_inputs(&base(), "tiny").unwrap(), ("data/tiny", "runs/vqvae"));
+        let small: Table =
+            std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/small.toml"))
+                .unwrap()
+                .parse()
+                .unwrap();
+        assert_eq!(base_inputs(&small, "small").unwrap(), ("data/small", "runs/small/vqvae"));
+        let e = base_inputs(&"seed = 1".parse().unwrap(), "c.toml").unwrap_err().to_string();
+        assert!(e.contains("c.toml") && e.contains("dataset"), "{e}");
     }
 
     #[test]
     fn w_o_stage_two_trains_the_full_model_s_stage_one() {
-        let args = AblateArgs { seeds: 1, stage1_steps: None, stage2_steps: None, only: vec![] };
+        let args = AblateArgs { seeds: 1, ..AblateArgs::default() };
         let all = variants();
         let config =
             |name: &str| variant_config(&base(), all.iter().find(|v| v.name == name).unwrap(), 0, &args);

@@ -10,8 +10,9 @@
 //!   `runs/stage1`, `runs/stage2`, `bundle`, `runs/eval-*`), then one summary read from the
 //!   runs' `report.json`. A step whose output already exists is skipped; `--fresh` removes them
 //!   first.
-//! * `cargo xtask ablate [--seeds K] [--stage1-steps N] [--stage2-steps N] [--only NAME,...]`: the
-//!   paper's ablation variants on the tiny config (see `ablate`), after the demo.
+//! * `cargo xtask ablate [--config C --eval-config E --out DIR] [--seeds K] [--stage1-steps N]
+//!   [--stage2-steps N] [--only NAME,...]`: the paper's ablation variants on a config (see
+//!   `ablate`), by default the tiny one after the demo.
 
 mod ablate;
 
@@ -44,8 +45,17 @@ enum Task {
         #[arg(long)]
         fresh: bool,
     },
-    /// Train and evaluate the paper's ablation variants on the tiny config (after the demo).
+    /// Train and evaluate the paper's ablation variants on a config (the tiny one after the demo).
     Ablate {
+        /// The base training config; its `dataset` and `stage1.vqvae_from` must exist.
+        #[arg(long, default_value = "configs/tiny.toml")]
+        config: String,
+        /// The closed-loop benchmark config.
+        #[arg(long, default_value = "configs/eval/tiny.toml")]
+        eval_config: String,
+        /// Where the runs and the table go.
+        #[arg(long, default_value = "runs/ablate")]
+        out: String,
         #[arg(long, default_value_t = 2)]
         seeds: u64,
         /// Stage-1 steps instead of the tiny config's.
@@ -64,9 +74,11 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Task::Bench { args } => bench(&args),
         Task::Demo { fresh } => demo(fresh),
-        Task::Ablate { seeds, stage1_steps, stage2_steps, only } => {
+        Task::Ablate { config, eval_config, out, seeds, stage1_steps, stage2_steps, only } => {
             let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-            ablate::ablate(&root, &ablate::AblateArgs { seeds, stage1_steps, stage2_steps, only })
+            let args =
+                ablate::AblateArgs { config, eval_config, out, seeds, stage1_steps, stage2_steps, only };
+            ablate::ablate(&root, &args)
         }
     }
 }
