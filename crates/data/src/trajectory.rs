@@ -90,21 +90,21 @@ impl Trajectory {
         let mut travelled = 0.0; // arc length at path[segment]
         for m in 1..=count {
             let target = m as f64 * spacing;
-            let (mut world, mut theta) = (*last, *turned.last().expect("the path is not empty"));
+            let (mut point, mut theta) = ([last.x, last.y], *turned.last().expect("the path is not empty"));
             while segment + 1 < path.len() {
                 let (a, b) = (&path[segment], &path[segment + 1]);
                 let length = a.distance(b);
                 if travelled + length >= target && length > 0.0 {
                     let f = (target - travelled) / length;
+                    point = [a.x + f * (b.x - a.x), a.y + f * (b.y - a.y)];
                     theta = turned[segment] + f * (turned[segment + 1] - turned[segment]);
-                    world = Pose2::new(a.x + f * (b.x - a.x), a.y + f * (b.y - a.y), origin.yaw + theta);
                     break;
                 }
                 travelled += length;
                 segment += 1;
             }
-            let relative = world.relative_to(origin);
-            waypoints.push(Waypoint { x: relative.x, y: relative.y, theta });
+            let [x, y] = origin.inverse_transform_point(point);
+            waypoints.push(Waypoint { x, y, theta });
         }
         Ok(Self { waypoints })
     }
