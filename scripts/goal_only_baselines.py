@@ -39,7 +39,7 @@ def goal_rows(dataset):
     """Per (split, task): (goal x, goal y in the robot frame, label [M*3], step index) rows."""
     rows = {}
     with open(Path(dataset) / "episodes.jsonl") as lines:
-        for number, line in enumerate(lines, 1):
+        for line in lines:
             episode = json.loads(line)
             if episode["task"] == "vln" or episode.get("goal") is None:
                 continue

@@ -77,13 +77,18 @@ pub struct AblateArgs {
     pub only: Vec<String>,
 }
 
+/// `--config`, `--eval-config` and `--out` by default: the tiny config after the demo.
+pub const DEFAULT_CONFIG: &str = "configs/tiny.toml";
+pub const DEFAULT_EVAL_CONFIG: &str = "configs/eval/tiny.toml";
+pub const DEFAULT_OUT: &str = "runs/ablate";
+
 impl Default for AblateArgs {
     /// The tiny config after the demo, two seeds, its step counts, every variant.
     fn default() -> Self {
         Self {
-            config: "configs/tiny.toml".into(),
-            eval_config: "configs/eval/tiny.toml".into(),
-            out: "runs/ablate".into(),
+            config: DEFAULT_CONFIG.into(),
+            eval_config: DEFAULT_EVAL_CONFIG.into(),
+            out: DEFAULT_OUT.into(),
             seeds: 2,
             stage1_steps: None,
             stage2_steps: None,
@@ -226,6 +231,13 @@ fn mean_spread(values: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// `eval closed-loop` on the benchmark `eval_config`'s test split into `out`; `policy` selects
+/// the policy (`--bundle DIR` or `--policy NAME`).
+fn closed_loop(root: &Path, step: &str, policy: &[&str], eval_config: &str, out: &str) -> Result<()> {
+    let split = ["--split", "test", "--config", eval_config, "--out", out];
+    run(root, step, &[&["eval", "closed-loop"], policy, &split].concat())
+}
+
 /// The base config's dataset and VQ-VAE run, which every variant reuses.
 fn base_inputs<'a>(base: &'a Table, config: &str) -> Result<(&'a str, &'a str)> {
     let dataset = base.get("dataset").and_then(toml::Value::as_str);
@@ -285,19 +297,7 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
                 run(root, &format!("{tag}: export"), &["train", "export", "--from", last, "--out", &bundle])?;
             }
             if !Path::new(&eval).join("report.json").exists() {
-                let args = [
-                    "eval",
-                    "closed-loop",
-                    "--bundle",
-                    &bundle,
-                    "--split",
-                    "test",
-                    "--config",
-                    &args.eval_config,
-                    "--out",
-                    &eval,
-                ];
-                run(root, &format!("{tag}: eval"), &args)?;
+                closed_loop(root, &format!("{tag}: eval"), &["--bundle", &bundle], &args.eval_config, &eval)?;
             }
             let open = rel("open-loop.json");
             if !Path::new(&open).exists() {
@@ -327,19 +327,7 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
         let eval = out.join(policy);
         if !eval.join("report.json").exists() {
             let dir = eval.to_string_lossy().into_owned();
-            let eval_args = [
-                "eval",
-                "closed-loop",
-                "--policy",
-                policy,
-                "--split",
-                "test",
-                "--config",
-                &args.eval_config,
-                "--out",
-                &dir,
-            ];
-            run(root, &format!("{policy} baseline"), &eval_args)?;
+            closed_loop(root, &format!("{policy} baseline"), &["--policy", policy], &args.eval_config, &dir)?;
         }
         rows.push(Row::over_seeds(policy, &[read_json(&eval.join("report.json"))?["all"].clone()]));
     }
@@ -371,9 +359,13 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
 mod tests {
     use super::*;
 
-    fn base() -> Table {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/tiny.toml");
+    fn config(name: &str) -> Table {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs").join(name);
         std::fs::read_to_string(path).unwrap().parse().unwrap()
+    }
+
+    fn base() -> Table {
+        config("tiny.toml")
     }
 
     #[test]
@@ -395,12 +387,7 @@ mod tests {
     #[test]
     fn the_base_config_names_the_dataset_and_the_vq_vae_the_variants_reuse() {
         assert_eq!(base_inputs(&base(), "tiny").unwrap(), ("data/tiny", "runs/vqvae"));
-        let small: Table =
-            std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/small.toml"))
-                .unwrap()
-                .parse()
-                .unwrap();
-        assert_eq!(base_inputs(&small, "small").unwrap(), ("data/small", "runs/small/vqvae"));
+        assert_eq!(base_inputs(&config("small.toml"), "small").unwrap(), ("data/small", "runs/small/vqvae"));
         let e = base_inputs(&"seed = 1".parse().unwrap(), "c.toml").unwrap_err().to_string();
         assert!(e.contains("c.toml") && e.contains("dataset"), "{e}");
     }

@@ -48,13 +48,13 @@ enum Task {
     /// Train and evaluate the paper's ablation variants on a config (the tiny one after the demo).
     Ablate {
         /// The base training config; its `dataset` and `stage1.vqvae_from` must exist.
-        #[arg(long, default_value = "configs/tiny.toml")]
+        #[arg(long, default_value = ablate::DEFAULT_CONFIG)]
         config: String,
         /// The closed-loop benchmark config.
-        #[arg(long, default_value = "configs/eval/tiny.toml")]
+        #[arg(long, default_value = ablate::DEFAULT_EVAL_CONFIG)]
         eval_config: String,
         /// Where the runs and the table go.
-        #[arg(long, default_value = "runs/ablate")]
+        #[arg(long, default_value = ablate::DEFAULT_OUT)]
         out: String,
         #[arg(long, default_value_t = 2)]
         seeds: u64,
