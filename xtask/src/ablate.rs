@@ -10,7 +10,8 @@
 //! Everything goes under `<out>/<variant>/seed-<k>/` (`--out`, by default `runs/ablate`:
 //! `config.toml`, `stage1`, `stage2`, `bundle`, `eval`, `open-loop.json`), reused when present
 //! (a killed stage resumes from its last checkpoint; w/o stage II uses the full model's stage 1
-//! when both run: their configs are the same), the baselines under `<out>/{privileged,straight}`,
+//! when both run: their configs are the same; the closed loop always runs, resuming its records,
+//! so a test split grown since is evaluated in full), the baselines under `<out>/{privileged,straight}`,
 //! and the table into `<out>/table.md` and `table.json`. The data and the VQ-VAE are the base
 //! config's `dataset` and `stage1.vqvae_from` (for the tiny config the demo's `data/tiny` and
 //! `runs/vqvae`).
@@ -296,9 +297,9 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
             if !Path::new(&bundle).join("span_nav.json").exists() {
                 run(root, &format!("{tag}: export"), &["train", "export", "--from", last, "--out", &bundle])?;
             }
-            if !Path::new(&eval).join("report.json").exists() {
-                closed_loop(root, &format!("{tag}: eval"), &["--bundle", &bundle], &args.eval_config, &eval)?;
-            }
+            // Always run: a finished evaluation only re-reads its records, and one whose split has
+            // grown since (more test scenes in the data config) evaluates the new episodes.
+            closed_loop(root, &format!("{tag}: eval"), &["--bundle", &bundle], &args.eval_config, &eval)?;
             let open = rel("open-loop.json");
             if !Path::new(&open).exists() {
                 let args = [
@@ -325,10 +326,8 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
     }
     for policy in ["privileged", "straight"] {
         let eval = out.join(policy);
-        if !eval.join("report.json").exists() {
-            let dir = eval.to_string_lossy().into_owned();
-            closed_loop(root, &format!("{policy} baseline"), &["--policy", policy], &args.eval_config, &dir)?;
-        }
+        let dir = eval.to_string_lossy().into_owned();
+        closed_loop(root, &format!("{policy} baseline"), &["--policy", policy], &args.eval_config, &dir)?;
         rows.push(Row::over_seeds(policy, &[read_json(&eval.join("report.json"))?["all"].clone()]));
     }
     let reference = mean_trajectory.map_or(String::new(), |l| {

@@ -4,10 +4,10 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
-use data::dataset::{Dataset, TaskKind, validate};
+use data::dataset::{Dataset, EpisodeRecord, TaskKind, validate};
 use data::generate::{DataConfig, SceneRef, generate, scene_world, split_of};
 use data::world::traversability_map;
-use data::{CameraMount, CameraSpec, Pose2};
+use data::{CameraMount, CameraSpec, OccupancyGrid, Pose2};
 
 fn small(seed: u64) -> DataConfig {
     let mut config = DataConfig {
@@ -58,6 +58,52 @@ fn the_same_seed_gives_the_same_bytes_and_another_seed_another_dataset() {
         assert!(bytes == &fb[name], "{name} differs between two runs of the same config");
     }
     assert_ne!(fa["episodes.jsonl"], files(&c)["episodes.jsonl"]);
+}
+
+/// More test scenes at the end of each family (what `configs/data/small.toml` relies on) leave
+/// every training and validation episode, and the old test scenes' ones, as they were: the same
+/// records, frames, QA and occupancy grids (only the grids' sample indices move).
+#[test]
+fn test_scenes_added_at_the_end_change_no_other_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let base = small(3);
+    let more = DataConfig {
+        indoor_scenes: base.indoor_scenes + 1,
+        urban_scenes: base.urban_scenes + 1,
+        test_scenes: base.test_scenes + 1,
+        ..base.clone()
+    };
+    generate(&base, &a, &|_| {}).unwrap();
+    generate(&more, &b, &|_| {}).unwrap();
+    let (fa, fb) = (files(&a), files(&b));
+    for (name, bytes) in fa.iter().filter(|(name, _)| name.starts_with("frames/")) {
+        assert!(fb.get(name) == Some(bytes), "{name} changed");
+    }
+    let qa: BTreeSet<&[u8]> = fb["qa.jsonl"].split(|&c| c == b'\n').collect();
+    assert!(fa["qa.jsonl"].split(|&c| c == b'\n').all(|line| qa.contains(line)), "a QA record changed");
+    // Each episode with its grids in place of their sample indices.
+    let resolved = |dir: &Path| -> BTreeMap<String, (EpisodeRecord, Vec<Option<OccupancyGrid>>)> {
+        let dataset = Dataset::open(dir).unwrap();
+        let episodes = dataset.episodes().unwrap().map(Result::unwrap);
+        episodes
+            .map(|mut e| {
+                let grids =
+                    e.steps.iter_mut().map(|s| s.occupancy.take().map(|i| dataset.occupancy(i).unwrap()));
+                let grids = grids.collect();
+                (e.episode_id.clone(), (e, grids))
+            })
+            .collect()
+    };
+    let (ea, eb) = (resolved(&a), resolved(&b));
+    for (id, episode) in &ea {
+        assert!(eb.get(id) == Some(episode), "episode {id} changed");
+    }
+    let added: Vec<_> = eb.iter().filter(|(id, _)| !ea.contains_key(*id)).collect();
+    assert!(
+        !added.is_empty() && added.iter().all(|(_, (e, _))| e.split == "test"),
+        "only test episodes are added"
+    );
 }
 
 #[test]
