@@ -161,7 +161,7 @@ fn the_small_benchmark_is_the_tiny_one_on_the_small_world() {
     let mut small: ClosedLoopConfig = load_toml(&root().join("configs/eval/small.toml")).unwrap();
     assert_eq!(small.data, Path::new("configs/data/small.toml"));
     let data: DataConfig = load_toml(&root().join(&small.data)).unwrap();
-    assert_eq!((data.test_scenes, data.episodes_per_scene), (2, 6));
+    assert_eq!((data.test_scenes, data.episodes_per_scene), (6, 6));
     small.data = tiny.data.clone();
     assert_eq!(small, tiny);
 }
