@@ -359,7 +359,7 @@ mod tests {
     use super::*;
 
     fn config(name: &str) -> Table {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs").join(name);
+        let path = crate::repo_root().unwrap().join("configs").join(name);
         std::fs::read_to_string(path).unwrap().parse().unwrap()
     }
 

@@ -70,12 +70,20 @@ enum Task {
     },
 }
 
+/// The repository: the parent of xtask's directory, as cargo gives it to `cargo xtask` when it
+/// runs (`env!`'s is where the binary was built, which a target directory shared with another
+/// checkout can hand back unchanged).
+fn repo_root() -> Result<PathBuf> {
+    let dir = std::env::var_os("CARGO_MANIFEST_DIR").context("run xtask as `cargo xtask`")?;
+    Ok(PathBuf::from(dir).join(".."))
+}
+
 fn main() -> Result<()> {
     match Cli::parse().command {
         Task::Bench { args } => bench(&args),
         Task::Demo { fresh } => demo(fresh),
         Task::Ablate { config, eval_config, out, seeds, stage1_steps, stage2_steps, only } => {
-            let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+            let root = repo_root()?;
             let args =
                 ablate::AblateArgs { config, eval_config, out, seeds, stage1_steps, stage2_steps, only };
             ablate::ablate(&root, &args)
@@ -175,7 +183,7 @@ const EVAL_RUNS: [(&str, &str); 3] = [
 ];
 
 fn demo(fresh: bool) -> Result<()> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = repo_root()?;
     build_release(&root, &["data", "train", "eval"])?;
     let mut timings = Vec::new();
     for step in &DEMO {

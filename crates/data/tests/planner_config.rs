@@ -3,12 +3,18 @@
 
 use data::config::{load_toml, parse_toml};
 use data::planner::{Drive, PlannerConfig};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
+/// was built in, which a target directory shared with another checkout can hand back unchanged).
+fn manifest_dir() -> PathBuf {
+    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
+}
 
 #[test]
 fn the_committed_config_is_the_default() {
-    let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/planner.toml"));
-    let loaded: PlannerConfig = load_toml(path).unwrap();
+    let path = manifest_dir().join("../../configs/planner.toml");
+    let loaded: PlannerConfig = load_toml(&path).unwrap();
     assert_eq!(loaded, PlannerConfig::default());
     // The paper's values.
     assert_eq!(loaded.z_limit, 0.7);

@@ -13,8 +13,14 @@ use eval::closed_loop::{
     SpanNavPolicy, open_run, report, run_episodes, split_episodes,
 };
 
+/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
+/// was built in, which a target directory shared with another checkout can hand back unchanged).
+fn manifest_dir() -> PathBuf {
+    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
+}
+
 fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+    manifest_dir().join("../..")
 }
 
 fn setup(limit: Option<usize>) -> (ClosedLoopConfig, DataConfig, Vec<EvalScene>) {

@@ -2,6 +2,13 @@
 
 use std::process::Command;
 
+use std::path::PathBuf;
+/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
+/// was built in, which a target directory shared with another checkout can hand back unchanged).
+fn manifest_dir() -> PathBuf {
+    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
+}
+
 fn eval() -> Command {
     Command::new(env!("CARGO_BIN_EXE_eval"))
 }
@@ -55,7 +62,7 @@ fn a_malformed_line_is_named() {
 #[test]
 fn metrics_equal_the_independent_reference_script() {
     // `scripts/nav_metrics_reference.py` writes the episodes and its own metrics.
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/fixtures/nav-metrics.json");
+    let path = manifest_dir().join("../../tests/fixtures/nav-metrics.json");
     let fixture: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     let expected = fixture["expected"].as_array().unwrap();
     let mut successes = 0.0;

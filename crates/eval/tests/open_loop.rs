@@ -10,8 +10,14 @@ use data::dataset::{Dataset, EpisodeRecord};
 use data::generate::{DataConfig, generate};
 use eval::open_loop::{OpenLoopReport, Waypoints, labels, plan_recorded, score};
 
+/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
+/// was built in, which a target directory shared with another checkout can hand back unchanged).
+fn manifest_dir() -> PathBuf {
+    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
+}
+
 fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+    manifest_dir().join("../..")
 }
 
 /// The micro world with 3 scenes of 2 episodes (one validation scene), generated into `dir`.

@@ -1,22 +1,28 @@
 //! Loading errors a user meets: every missing, unexpected and mis-shaped tensor in one error,
 //! and config keys named.
 
-use std::path::Path;
+use std::path::PathBuf;
 
 use burn::prelude::*;
 use model::qwen3vl::{Checkpoint, LoadError, Qwen3VlConfig, load_model_dir};
 use safetensors::Dtype;
 use safetensors::tensor::TensorView;
 
-fn fixture() -> &'static Path {
-    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/fixtures/qwen3vl/tied_gqa2"))
+/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
+/// was built in, which a target directory shared with another checkout can hand back unchanged).
+fn manifest_dir() -> PathBuf {
+    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
+}
+
+fn fixture() -> PathBuf {
+    manifest_dir().join("../../tests/fixtures/qwen3vl/tied_gqa2")
 }
 
 #[test]
 fn all_tensor_problems_are_listed_together() {
     let tmp = tempfile::tempdir().unwrap();
     std::fs::copy(fixture().join("config.json"), tmp.path().join("config.json")).unwrap();
-    let original = Checkpoint::open(fixture()).unwrap();
+    let original = Checkpoint::open(&fixture()).unwrap();
     let mut tensors: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
     for name in original.names() {
         if name == "model.language_model.norm.weight" {

@@ -1,6 +1,6 @@
 //! The committed training configs parse, validate and build their models, so they cannot rot.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use burn::prelude::*;
 use data::config::load_toml;
@@ -8,8 +8,14 @@ use model::qwen3vl::Qwen3VlConfig;
 use model::span_nav::SpanNav;
 use train::config::TrainConfig;
 
-fn root() -> &'static Path {
-    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
+/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
+/// was built in, which a target directory shared with another checkout can hand back unchanged).
+fn manifest_dir() -> PathBuf {
+    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
+}
+
+fn root() -> PathBuf {
+    manifest_dir().join("../..")
 }
 
 #[test]

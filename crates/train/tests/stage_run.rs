@@ -8,6 +8,12 @@ use model::backend::BackendKind;
 use serde_json::Value;
 use train::span::{StageArgs, StageKind, run};
 
+/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
+/// was built in, which a target directory shared with another checkout can hand back unchanged).
+fn manifest_dir() -> PathBuf {
+    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
+}
+
 mod common;
 
 use common::serial;
@@ -38,7 +44,7 @@ fn frame(device: &burn::prelude::Device) -> model::qwen3vl::Visual {
 }
 
 fn vlm_config() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/vlm/tiny.json")
+    manifest_dir().join("../../configs/vlm/tiny.json")
 }
 
 fn write_config(dir: &Path, steps: u64, extra: &str) -> PathBuf {
@@ -219,7 +225,7 @@ fn stage1_starts_from_an_hf_qwen3_vl_directory() {
     let _guard = serial();
     let tmp = tempfile::tempdir().unwrap();
     // An HF directory: a small random Qwen3-VL saved by transformers, and a tokenizer.
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/qwen3vl/tied_gqa2");
+    let fixture = manifest_dir().join("../../tests/fixtures/qwen3vl/tied_gqa2");
     let hf = tmp.path().join("hf");
     fs::create_dir_all(&hf).unwrap();
     for file in ["config.json", "model.safetensors"] {
