@@ -2,18 +2,14 @@
 //! ground truth that is collision-free by an independent check.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use data::dataset::{Dataset, EpisodeRecord, TaskKind, validate};
 use data::generate::{DataConfig, SceneRef, generate, scene_world, split_of};
 use data::world::traversability_map;
 use data::{CameraMount, CameraSpec, OccupancyGrid, Pose2};
 
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
-}
+mod common;
 
 fn small(seed: u64) -> DataConfig {
     let mut config = DataConfig {
@@ -204,7 +200,7 @@ fn bad_data_configs_are_named_errors() {
     let err = data::config::load_toml::<DataConfig>(&path).unwrap_err().to_string();
     assert!(err.contains("unknown field `widht`"), "{err}");
     for name in ["tiny.toml", "small.toml", "standard.toml"] {
-        let path = manifest_dir().join("../../configs/data").join(name);
+        let path = common::repo().join("configs/data").join(name);
         data::config::load_toml::<DataConfig>(&path).unwrap();
     }
 }

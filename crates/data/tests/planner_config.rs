@@ -3,17 +3,13 @@
 
 use data::config::{load_toml, parse_toml};
 use data::planner::{Drive, PlannerConfig};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
-}
+mod common;
 
 #[test]
 fn the_committed_config_is_the_default() {
-    let path = manifest_dir().join("../../configs/planner.toml");
+    let path = common::repo().join("configs/planner.toml");
     let loaded: PlannerConfig = load_toml(&path).unwrap();
     assert_eq!(loaded, PlannerConfig::default());
     // The paper's values.

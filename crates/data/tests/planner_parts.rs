@@ -12,15 +12,10 @@ use data::planner::{
 use data::rng::Rng;
 use proptest::prelude::*;
 
-use std::path::PathBuf;
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
-}
+mod common;
 
 fn vectors() -> serde_json::Value {
-    let path = manifest_dir().join("../../tests/fixtures/reference-vectors.json");
+    let path = common::repo().join("tests/fixtures/reference-vectors.json");
     serde_json::from_str(&std::fs::read_to_string(path).expect("reference vectors")).unwrap()
 }
 

@@ -4,7 +4,7 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use data::config::load_toml;
 use data::generate::DataConfig;
@@ -13,19 +13,9 @@ use eval::closed_loop::{
     SpanNavPolicy, open_run, report, run_episodes, split_episodes,
 };
 
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
-}
-
-fn root() -> PathBuf {
-    manifest_dir().join("../..")
-}
-
 fn setup(limit: Option<usize>) -> (ClosedLoopConfig, DataConfig, Vec<EvalScene>) {
-    let mut config: ClosedLoopConfig = load_toml(&root().join("configs/eval/tiny.toml")).unwrap();
-    config.data = root().join(&config.data);
+    let mut config: ClosedLoopConfig = load_toml(&common::root().join("configs/eval/tiny.toml")).unwrap();
+    config.data = common::root().join(&config.data);
     let data: DataConfig = load_toml(&config.data).unwrap();
     let scenes = split_episodes(&data, "test", limit, &config.success_distance);
     (config, data, scenes)
@@ -137,7 +127,8 @@ fn span_nav_from_a_bundle_runs_in_the_loop_deterministically() {
     config.min_step_limit = 3;
     config.step_limit_factor = 0.01;
     let tmp = tempfile::tempdir().unwrap();
-    let bundle = common::random_bundle(&root(), data.grid, tmp.path(), &burn::prelude::Device::flex());
+    let bundle =
+        common::random_bundle(&common::root(), data.grid, tmp.path(), &burn::prelude::Device::flex());
     let [_, x, _] = data.grid.shape_zxy();
 
     let run = |out: &str| {
@@ -163,10 +154,10 @@ fn span_nav_from_a_bundle_runs_in_the_loop_deterministically() {
 
 #[test]
 fn the_small_benchmark_is_the_tiny_one_on_the_small_world() {
-    let tiny: ClosedLoopConfig = load_toml(&root().join("configs/eval/tiny.toml")).unwrap();
-    let mut small: ClosedLoopConfig = load_toml(&root().join("configs/eval/small.toml")).unwrap();
+    let tiny: ClosedLoopConfig = load_toml(&common::root().join("configs/eval/tiny.toml")).unwrap();
+    let mut small: ClosedLoopConfig = load_toml(&common::root().join("configs/eval/small.toml")).unwrap();
     assert_eq!(small.data, Path::new("configs/data/small.toml"));
-    let data: DataConfig = load_toml(&root().join(&small.data)).unwrap();
+    let data: DataConfig = load_toml(&common::root().join(&small.data)).unwrap();
     assert_eq!((data.test_scenes, data.episodes_per_scene), (6, 6));
     small.data = tiny.data.clone();
     assert_eq!(small, tiny);

@@ -4,21 +4,11 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use data::dataset::{Dataset, EpisodeRecord};
 use data::generate::{DataConfig, generate};
 use eval::open_loop::{OpenLoopReport, Waypoints, labels, plan_recorded, score};
-
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
-}
-
-fn root() -> PathBuf {
-    manifest_dir().join("../..")
-}
 
 /// The micro world with 3 scenes of 2 episodes (one validation scene), generated into `dir`.
 fn micro(dir: &Path) -> (DataConfig, Dataset, Vec<EpisodeRecord>) {
@@ -90,7 +80,7 @@ fn a_bundle_is_scored_deterministically() {
     let tmp = tempfile::tempdir().unwrap();
     let (config, dataset, val) = micro(&tmp.path().join("micro"));
     let device = burn::prelude::Device::flex();
-    let bundle = common::random_bundle(&root(), config.grid, tmp.path(), &device);
+    let bundle = common::random_bundle(&common::root(), config.grid, tmp.path(), &device);
     let run = || score("val", &val[..1], |e| plan_recorded(&bundle, &dataset, e)).unwrap();
     let (a, b) = (run(), run());
     assert_eq!(a, b, "the same plans twice");

@@ -8,14 +8,10 @@ use model::qwen3vl::{Checkpoint, LoadError, Qwen3VlConfig, load_model_dir};
 use safetensors::Dtype;
 use safetensors::tensor::TensorView;
 
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
-}
+mod common;
 
 fn fixture() -> PathBuf {
-    manifest_dir().join("../../tests/fixtures/qwen3vl/tied_gqa2")
+    common::repo().join("tests/fixtures/qwen3vl/tied_gqa2")
 }
 
 #[test]

@@ -11,16 +11,12 @@ use model::qwen3vl::model::{GenerateOptions, Sampling};
 use model::qwen3vl::position::{VisualTokens, rope_index};
 use model::qwen3vl::{Checkpoint, KvCache, Qwen3Vl, Visual, load_model_dir};
 
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
-}
+mod common;
 
 const MODELS: [&str; 3] = ["tied_gqa2", "untied_mha_bf16", "gqa4_f16_sharded"];
 
 fn fixture(name: &str) -> PathBuf {
-    manifest_dir().join("../../tests/fixtures/qwen3vl").join(name)
+    common::repo().join("tests/fixtures/qwen3vl").join(name)
 }
 
 struct Case {

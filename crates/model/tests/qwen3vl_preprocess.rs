@@ -10,14 +10,10 @@ use image::RgbImage;
 use model::qwen3vl::preprocess::smart_resize;
 use model::qwen3vl::{Checkpoint, ImageProcessor, Video, VideoProcessor};
 
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
-}
+mod common;
 
 fn fixtures() -> PathBuf {
-    manifest_dir().join("../../tests/fixtures")
+    common::repo().join("tests/fixtures")
 }
 
 fn png(path: &Path) -> RgbImage {

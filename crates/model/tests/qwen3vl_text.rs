@@ -17,19 +17,11 @@ use model::qwen3vl::{
 };
 use serde::Deserialize;
 
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
-}
-
-fn repo() -> PathBuf {
-    manifest_dir().join("../..")
-}
+mod common;
 
 fn tokenizer_dir() -> PathBuf {
     let dir = std::env::var_os("QWEN3_TOKENIZER_DIR")
-        .map_or_else(|| repo().join(".cache/qwen3-tokenizer"), PathBuf::from);
+        .map_or_else(|| common::repo().join(".cache/qwen3-tokenizer"), PathBuf::from);
     assert!(
         dir.join("tokenizer.json").is_file() && dir.join("tokenizer_config.json").is_file(),
         "the Qwen3 tokenizer is not in {}: run scripts/fetch_qwen_tokenizer.sh (or set QWEN3_TOKENIZER_DIR)",
@@ -43,15 +35,15 @@ fn tokenizer() -> Tokenizer {
 }
 
 fn processor_fixtures() -> PathBuf {
-    repo().join("tests/fixtures/qwen3vl-processor")
+    common::repo().join("tests/fixtures/qwen3vl-processor")
 }
 
 #[test]
 fn corpus_ids_equal_hf_tokenizers() {
     let tok = tokenizer();
-    let corpus = std::fs::read_to_string(repo().join("tests/fixtures/tokenizer-corpus.txt")).unwrap();
+    let corpus = std::fs::read_to_string(common::repo().join("tests/fixtures/tokenizer-corpus.txt")).unwrap();
     let expected: Vec<Vec<u32>> = serde_json::from_str(
-        &std::fs::read_to_string(repo().join("tests/fixtures/tokenizer-corpus-ids.json")).unwrap(),
+        &std::fs::read_to_string(common::repo().join("tests/fixtures/tokenizer-corpus-ids.json")).unwrap(),
     )
     .unwrap();
     let lines = text_lines(&corpus);
@@ -119,7 +111,7 @@ fn cases() -> Vec<ChatCase> {
 
 fn template(name: &str) -> ChatTemplate {
     let path = match name {
-        "qwen3vl" => repo().join("tests/fixtures/qwen3vl-instruct-chat-template.jinja"),
+        "qwen3vl" => common::repo().join("tests/fixtures/qwen3vl-instruct-chat-template.jinja"),
         "qwen3" => tokenizer_dir().join("tokenizer_config.json"),
         other => panic!("unknown template {other}"),
     };

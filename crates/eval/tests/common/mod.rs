@@ -1,12 +1,20 @@
 //! What the evaluation tests share: a random SPAN-Nav export bundle.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use burn::prelude::Device;
 use data::GridSpec;
 use model::occ_vqvae::model::VqVaeConfig;
 use model::qwen3vl::Qwen3VlConfig;
 use model::span_nav::{Bundle, SpanNav, SpanNavConfig, load_bundle, save_bundle};
+
+/// The repository, found from the package directory cargo gives the running test (`env!`'s is
+/// the one the binary was built in, which a target directory shared with another checkout can
+/// hand back unchanged).
+pub fn root() -> PathBuf {
+    let package = std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR");
+    PathBuf::from(package).join("../..")
+}
 
 /// A random SPAN-Nav on the tiny VLM (`configs/vlm/tiny.json`) with a small VQ-VAE for `grid`
 /// and a word-level tokenizer, exported to `dir` and loaded back. `device` is seeded first.
