@@ -1,12 +1,14 @@
 //! `eval metrics` end to end: the output file's layout, and a malformed line named in the error.
 
+use std::path::PathBuf;
 use std::process::Command;
 
-use std::path::PathBuf;
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
+/// The repository, found from the package directory cargo gives the running test (`env!`'s is
+/// the one the binary was built in, which a target directory shared with another checkout can
+/// hand back unchanged). Not in `common`: this file needs nothing else of it.
+fn repo() -> PathBuf {
+    let package = std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR");
+    PathBuf::from(package).join("../..")
 }
 
 fn eval() -> Command {
@@ -62,7 +64,7 @@ fn a_malformed_line_is_named() {
 #[test]
 fn metrics_equal_the_independent_reference_script() {
     // `scripts/nav_metrics_reference.py` writes the episodes and its own metrics.
-    let path = manifest_dir().join("../../tests/fixtures/nav-metrics.json");
+    let path = repo().join("tests/fixtures/nav-metrics.json");
     let fixture: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     let expected = fixture["expected"].as_array().unwrap();
     let mut successes = 0.0;

@@ -1,18 +1,21 @@
 //! The losses against the spec's reference vectors, and their gradients against finite
 //! differences.
 
+use std::path::PathBuf;
+
 use burn::prelude::*;
 use occ_vqvae::loss::{bce_with_logits, lovasz_grad, lovasz_hinge, lovasz_hinge_flat};
 
-use std::path::PathBuf;
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
+/// The repository, found from the package directory cargo gives the running test (`env!`'s is
+/// the one the binary was built in, which a target directory shared with another checkout can
+/// hand back unchanged).
+fn repo() -> PathBuf {
+    let package = std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR");
+    PathBuf::from(package).join("../..")
 }
 
 fn vectors() -> serde_json::Value {
-    let path = manifest_dir().join("../../tests/fixtures/reference-vectors.json");
+    let path = repo().join("tests/fixtures/reference-vectors.json");
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
@@ -138,7 +141,7 @@ fn gradients_match_finite_differences() {
 /// computed there in float64.
 #[test]
 fn losses_and_gradients_match_the_pytorch_reference() {
-    let path = manifest_dir().join("../../tests/fixtures/vqvae-losses.json");
+    let path = repo().join("tests/fixtures/vqvae-losses.json");
     let fixture: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     let device = Device::flex().autodiff();
     type Loss = fn(Tensor<4>, Tensor<4>) -> Tensor<1>;

@@ -8,22 +8,20 @@ use model::qwen3vl::Qwen3VlConfig;
 use model::span_nav::SpanNav;
 use train::config::TrainConfig;
 
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
-}
-
-fn root() -> PathBuf {
-    manifest_dir().join("../..")
+/// The repository, found from the package directory cargo gives the running test (`env!`'s is
+/// the one the binary was built in, which a target directory shared with another checkout can
+/// hand back unchanged). Not in `common`: this file needs nothing else of it.
+fn repo() -> PathBuf {
+    let package = std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR");
+    PathBuf::from(package).join("../..")
 }
 
 #[test]
 fn the_paper_scale_config_builds_at_two_layers() {
-    let config: TrainConfig = load_toml(&root().join("configs/span-nav-2b.toml")).unwrap();
+    let config: TrainConfig = load_toml(&repo().join("configs/span-nav-2b.toml")).unwrap();
     assert!(config.stage1.gradient_checkpointing && config.stage2.gradient_checkpointing);
     assert!(config.vlm.weights.is_some());
-    let mut vlm = Qwen3VlConfig::load(&root().join(&config.vlm.config)).unwrap();
+    let mut vlm = Qwen3VlConfig::load(&repo().join(&config.vlm.config)).unwrap();
     assert_eq!((vlm.text.hidden_size, vlm.text.num_hidden_layers, vlm.vision.depth), (2048, 28, 24));
     vlm.text.num_hidden_layers = 2;
     vlm.vision.depth = 2;
@@ -37,8 +35,8 @@ fn the_paper_scale_config_builds_at_two_layers() {
 
 #[test]
 fn the_tiny_config_builds() {
-    let config: TrainConfig = load_toml(&root().join("configs/tiny.toml")).unwrap();
-    let vlm = Qwen3VlConfig::load(&root().join(&config.vlm.config)).unwrap();
+    let config: TrainConfig = load_toml(&repo().join("configs/tiny.toml")).unwrap();
+    let vlm = Qwen3VlConfig::load(&repo().join(&config.vlm.config)).unwrap();
     let model = SpanNav::new(&config.span_nav, &vlm, &config.vqvae.model, &Device::flex());
     assert_eq!(model.config.waypoints, 8);
     // The tiny grid's 60 × 40 cells, downsampled twice.
@@ -47,8 +45,8 @@ fn the_tiny_config_builds() {
 
 #[test]
 fn the_small_config_is_the_tiny_model_with_longer_schedules_and_larger_batches() {
-    let tiny: TrainConfig = load_toml(&root().join("configs/tiny.toml")).unwrap();
-    let mut small: TrainConfig = load_toml(&root().join("configs/small.toml")).unwrap();
+    let tiny: TrainConfig = load_toml(&repo().join("configs/tiny.toml")).unwrap();
+    let mut small: TrainConfig = load_toml(&repo().join("configs/small.toml")).unwrap();
     assert_eq!(small.dataset, Path::new("data/small"));
     assert!(small.stage1.steps > tiny.stage1.steps && small.stage2.steps > tiny.stage2.steps);
     // Undo the documented differences; everything else must be the tiny config's.

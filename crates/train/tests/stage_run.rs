@@ -8,15 +8,18 @@ use model::backend::BackendKind;
 use serde_json::Value;
 use train::span::{StageArgs, StageKind, run};
 
-/// The package's directory as cargo gives it to the running test (`env!`'s is the one the binary
-/// was built in, which a target directory shared with another checkout can hand back unchanged).
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
-}
-
 mod common;
 
 use common::serial;
+
+/// The repository, found from the package directory cargo gives the running test (`env!`'s is
+/// the one the binary was built in, which a target directory shared with another checkout can
+/// hand back unchanged). Not in `common`: `vqvae_run.rs` shares that module and reads no
+/// repository file.
+fn repo() -> PathBuf {
+    let package = std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR");
+    PathBuf::from(package).join("../..")
+}
 
 /// A dataset with a 4 × 30 × 20 grid, 16 × 16 frames and QA, made once per test binary.
 fn micro_dataset() -> PathBuf {
@@ -44,7 +47,7 @@ fn frame(device: &burn::prelude::Device) -> model::qwen3vl::Visual {
 }
 
 fn vlm_config() -> PathBuf {
-    manifest_dir().join("../../configs/vlm/tiny.json")
+    repo().join("configs/vlm/tiny.json")
 }
 
 fn write_config(dir: &Path, steps: u64, extra: &str) -> PathBuf {
@@ -225,7 +228,7 @@ fn stage1_starts_from_an_hf_qwen3_vl_directory() {
     let _guard = serial();
     let tmp = tempfile::tempdir().unwrap();
     // An HF directory: a small random Qwen3-VL saved by transformers, and a tokenizer.
-    let fixture = manifest_dir().join("../../tests/fixtures/qwen3vl/tied_gqa2");
+    let fixture = repo().join("tests/fixtures/qwen3vl/tied_gqa2");
     let hf = tmp.path().join("hf");
     fs::create_dir_all(&hf).unwrap();
     for file in ["config.json", "model.safetensors"] {
