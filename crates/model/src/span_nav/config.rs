@@ -5,6 +5,8 @@
 use data::config::{Invalid, Validate, require_finite, require_positive};
 use serde::{Deserialize, Serialize};
 
+use super::projector::ProjectorShape;
+
 /// What the spatial token carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -62,6 +64,15 @@ pub struct ProjectorConfig {
     /// Width of the projectors' attention.
     pub width: usize,
     pub heads: usize,
+    /// Attention parts per spatial token (`width` each): with one token, the parts are what let
+    /// H2O's cells read different parts of it (see `projector`).
+    pub parts: usize,
+}
+
+impl ProjectorConfig {
+    pub fn shape(&self) -> ProjectorShape {
+        ProjectorShape { width: self.width, heads: self.heads, parts: self.parts }
+    }
 }
 
 /// The action head: an MLP from the action query's hidden state to `M × 3`.
@@ -98,7 +109,7 @@ impl Default for HistoryConfig {
 
 impl Default for ProjectorConfig {
     fn default() -> Self {
-        Self { width: 256, heads: 4 }
+        Self { width: 256, heads: 4, parts: 16 }
     }
 }
 
@@ -122,6 +133,7 @@ impl Validate for SpanNavConfig {
             ("history.max_age", self.history.max_age),
             ("projector.width", self.projector.width),
             ("projector.heads", self.projector.heads),
+            ("projector.parts", self.projector.parts),
             ("action_head.hidden", self.action_head.hidden),
             ("action_head.layers", self.action_head.layers),
         ] {

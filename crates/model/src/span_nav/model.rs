@@ -177,8 +177,8 @@ impl SpanNav {
         let p = &config.projector;
         let spatial = config.occupancy.then(|| SpatialModules {
             occ: vqvae.init(device),
-            o2h: OccToHidden::new(latent, config.spatial_tokens, hidden, p.width, p.heads, device),
-            h2o: HiddenToOcc::new(latent, hidden, p.width, p.heads, device),
+            o2h: OccToHidden::new(latent, config.spatial_tokens, hidden, p.shape(), device),
+            h2o: HiddenToOcc::new(latent, hidden, p.shape(), device),
             queries: learned(config.spatial_tokens, hidden, device),
         });
         let zeros = |rows: usize| Param::from_tensor(Tensor::zeros([rows, hidden], device));

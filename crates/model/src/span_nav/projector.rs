@@ -2,12 +2,18 @@
 //! the action head (§3.3).
 //!
 //! Both projectors are one multi-head cross-attention so that any token count `N` works with any
-//! latent grid: **Proj_O2H** lets `N` learned queries attend over the `x · y` latent cells (each
-//! `C_z` wide, projected to `width` and given a learned position) and maps the result to `N`
-//! hidden states; **Proj_H2O** lets `x · y` learned cell queries attend over the `N` hidden
-//! states, refines each cell with an MLP, and maps it back to `C_z`. With `N = 1` O2H is attention
-//! pooling of the map into one token and H2O decodes every cell from that token and the cell's
-//! own position.
+//! latent grid. In that attention each spatial token is `S` *parts* of `width` (`projector.parts`):
+//! **Proj_O2H** lets `N · S` learned queries attend over the `x · y` latent cells (each `C_z`
+//! wide, projected to `width` and given a learned position) and maps each token's `S` parts,
+//! concatenated, to its hidden state; **Proj_H2O** projects each hidden state to `S` parts, lets
+//! `x · y` learned cell queries attend over the `N · S` parts, refines each cell with an MLP, and
+//! maps it back to `C_z`.
+//!
+//! The parts are what let one token carry a map. With `S = 1` and `N = 1`, H2O's attention has a
+//! single key, so its softmax is 1 for every cell and every cell reads the same vector (only the
+//! MLP on its learned query tells cells apart), and O2H pools the whole map into `heads` weighted
+//! means. With `S` parts, each cell reads its own mixture of the token's parts and O2H's queries
+//! pick out `N · S` parts of the map.
 
 use burn::module::Param;
 use burn::nn::Linear;
@@ -20,6 +26,15 @@ use crate::qwen3vl::layers::{LayerNorm, attention, linear};
 /// Learned vectors `[rows, width]`, normal with σ = 0.02.
 pub(crate) fn learned(rows: usize, width: usize, device: &Device) -> Param<Tensor<2>> {
     Param::from_tensor(Tensor::random([rows, width], Distribution::Normal(0.0, 0.02), device))
+}
+
+/// The projectors' attention: its `width`, `heads`, and the `parts` each spatial token is split
+/// into (see the module's doc).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ProjectorShape {
+    pub width: usize,
+    pub heads: usize,
+    pub parts: usize,
 }
 
 /// Multi-head attention of queries `[B, Sq, width]` over keys/values `[B, Sk, width]`.
@@ -68,6 +83,9 @@ pub struct OccToHidden {
     pub out_norm: LayerNorm,
     pub out_fc1: Linear,
     pub out_fc2: Linear,
+    /// `N`.
+    #[module(skip)]
+    tokens: usize,
 }
 
 /// `N` hidden states `[B, N, hidden]` → latent map `[B, C_z, x, y]`.
@@ -84,6 +102,9 @@ pub struct HiddenToOcc {
     /// `[C_z, x, y]`.
     #[module(skip)]
     latent: [usize; 3],
+    /// `S`.
+    #[module(skip)]
+    parts: usize,
 }
 
 /// The latent map as a cell sequence: `[B, C, x, y]` → `[B, x·y, C]`.
@@ -93,25 +114,27 @@ fn cells(z: Tensor<4>) -> Tensor<3> {
 }
 
 impl OccToHidden {
-    /// For a latent `[C_z, x, y]` and `tokens` spatial tokens of width `hidden`.
+    /// For a latent `[C_z, x, y]` and `tokens` spatial tokens of width `hidden`, each `parts`
+    /// attention queries of `width`.
     pub fn new(
         latent: [usize; 3],
         tokens: usize,
         hidden: usize,
-        width: usize,
-        heads: usize,
+        shape: ProjectorShape,
         device: &Device,
     ) -> Self {
         let [c, x, y] = latent;
+        let ProjectorShape { width, heads, parts } = shape;
         Self {
             cell_proj: linear(c, width, true, device),
             cell_pos: learned(x * y, width, device),
             norm: LayerNorm::new(width, 1e-6, device),
-            queries: learned(tokens, width, device),
+            queries: learned(tokens * parts, width, device),
             attn: CrossAttention::new(width, heads, device),
             out_norm: LayerNorm::new(width, 1e-6, device),
-            out_fc1: linear(width, hidden, true, device),
+            out_fc1: linear(parts * width, hidden, true, device),
             out_fc2: linear(hidden, hidden, true, device),
+            tokens,
         }
     }
 
@@ -119,18 +142,20 @@ impl OccToHidden {
         let b = z.dims()[0];
         let context =
             self.norm.forward(self.cell_proj.forward(cells(z)) + self.cell_pos.val().unsqueeze_dim(0));
-        let [n, width] = self.queries.dims();
-        let queries = self.queries.val().unsqueeze_dim::<3>(0).expand([b, n, width]);
-        let x = queries.clone() + self.attn.forward(queries, context);
-        self.out_fc2.forward(gelu(self.out_fc1.forward(self.out_norm.forward(x))))
+        let [queries, width] = self.queries.dims();
+        let q = self.queries.val().unsqueeze_dim::<3>(0).expand([b, queries, width]);
+        let x = q.clone() + self.attn.forward(q, context);
+        let parts = self.out_norm.forward(x).reshape([b, self.tokens, queries / self.tokens * width]);
+        self.out_fc2.forward(gelu(self.out_fc1.forward(parts)))
     }
 }
 
 impl HiddenToOcc {
-    pub fn new(latent: [usize; 3], hidden: usize, width: usize, heads: usize, device: &Device) -> Self {
+    pub fn new(latent: [usize; 3], hidden: usize, shape: ProjectorShape, device: &Device) -> Self {
         let [c, x, y] = latent;
+        let ProjectorShape { width, heads, parts } = shape;
         Self {
-            in_proj: linear(hidden, width, true, device),
+            in_proj: linear(hidden, parts * width, true, device),
             norm: LayerNorm::new(width, 1e-6, device),
             cell_queries: learned(x * y, width, device),
             attn: CrossAttention::new(width, heads, device),
@@ -139,14 +164,15 @@ impl HiddenToOcc {
             mlp_fc2: linear(2 * width, width, true, device),
             out_proj: linear(width, c, true, device),
             latent,
+            parts,
         }
     }
 
     pub fn forward(&self, hidden: Tensor<3>) -> Tensor<4> {
-        let b = hidden.dims()[0];
+        let [b, n, _] = hidden.dims();
         let [c, x, y] = self.latent;
-        let context = self.norm.forward(self.in_proj.forward(hidden));
         let [cells, width] = self.cell_queries.dims();
+        let context = self.norm.forward(self.in_proj.forward(hidden).reshape([b, n * self.parts, width]));
         let queries = self.cell_queries.val().unsqueeze_dim::<3>(0).expand([b, cells, width]);
         let h = queries.clone() + self.attn.forward(queries, context);
         let h = h.clone() + self.mlp_fc2.forward(gelu(self.mlp_fc1.forward(self.mlp_norm.forward(h))));
@@ -196,14 +222,56 @@ mod tests {
         let device = Device::flex();
         let latent = [4, 6, 5];
         let z = Tensor::<4>::random([2, 4, 6, 5], Distribution::Normal(0.0, 1.0), &device);
-        for n in [1, 4, 16, 150] {
-            let h = OccToHidden::new(latent, n, 24, 16, 2, &device).forward(z.clone());
+        for (n, parts) in [(1, 1), (1, 8), (4, 3), (16, 1), (150, 2)] {
+            let shape = ProjectorShape { width: 16, heads: 2, parts };
+            let h = OccToHidden::new(latent, n, 24, shape, &device).forward(z.clone());
             assert_eq!(h.dims(), [2, n, 24]);
-            let back = HiddenToOcc::new(latent, 24, 16, 2, &device).forward(h);
+            let back = HiddenToOcc::new(latent, 24, shape, &device).forward(h);
             assert_eq!(back.dims(), [2, 4, 6, 5]);
         }
         let t = ActionHead::new(24, 32, 3, 8, &device).forward(Tensor::zeros([2, 24], &device));
         assert_eq!(t.dims(), [2, 8, 3]);
+    }
+
+    /// O2H then H2O as an autoencoder through one token.
+    #[derive(Module, Debug)]
+    struct ThroughOneToken {
+        o2h: OccToHidden,
+        h2o: HiddenToOcc,
+    }
+
+    /// The mean squared error, over the maps' variance, of `maps` `[B, C_z, x, y]` sent through
+    /// one token of width `hidden` with `parts` attention parts, after `steps` AdamW steps on them.
+    fn relative_error_through_one_token(maps: &Tensor<4>, hidden: usize, parts: usize, steps: usize) -> f32 {
+        use burn::optim::{AdamWConfig, GradientsParams};
+        let device = maps.device();
+        let [_, c, x, y] = maps.dims();
+        let shape = ProjectorShape { width: 16, heads: 2, parts };
+        let mut net = ThroughOneToken {
+            o2h: OccToHidden::new([c, x, y], 1, hidden, shape, &device),
+            h2o: HiddenToOcc::new([c, x, y], hidden, shape, &device),
+        };
+        let mut optimizer = AdamWConfig::new().with_weight_decay(0.0).init();
+        let error = |net: &ThroughOneToken| {
+            (net.h2o.forward(net.o2h.forward(maps.clone())) - maps.clone()).powi_scalar(2).mean()
+        };
+        for _ in 0..steps {
+            let grads = GradientsParams::from_grads(error(&net).backward(), &net);
+            net = optimizer.step(3e-3, net, grads);
+        }
+        let mean = maps.clone().mean().into_scalar::<f32>();
+        let variance = maps.clone().sub_scalar(mean).powi_scalar(2).mean();
+        (error(&net) / variance).into_scalar::<f32>()
+    }
+
+    #[test]
+    fn one_token_carries_a_map_only_through_several_parts() {
+        let device = Device::flex().autodiff();
+        device.seed(3);
+        let maps = Tensor::<4>::random([8, 4, 6, 5], Distribution::Normal(0.0, 1.0), &device);
+        let one = relative_error_through_one_token(&maps, 24, 1, 300);
+        let eight = relative_error_through_one_token(&maps, 24, 8, 300);
+        assert!(eight < 0.5 * one, "one part {one}, eight parts {eight}");
     }
 
     #[test]
