@@ -129,14 +129,23 @@ fn stage(kind: StageKind, cli: RunCli, from: Option<PathBuf>) -> Result<()> {
         })
         .collect();
     println!(
-        "{}: stage {} {} steps; {}; val act {:.4}, occupancy IoU {}; {:.1} samples/s",
+        "{}: stage {} {} steps; {}; val act {:.4} (reading Enc(O_GT): {}), occupancy IoU {}, latent {} \
+         (a constant map: {}); {:.1} samples/s",
         cli.out.display(),
         report.stage,
         report.steps,
         terms.join(", "),
         report.val_act,
-        report.val_iou.map_or("-".to_owned(), |iou| format!("{iou:.4}")),
+        optional(report.val_act_teacher),
+        optional(report.val_iou),
+        optional(report.val_latent),
+        optional(report.val_latent_constant),
         report.samples_per_second
     );
     Ok(())
+}
+
+/// `value` to four decimals, `-` when absent.
+fn optional(value: Option<f64>) -> String {
+    value.map_or("-".to_owned(), |v| format!("{v:.4}"))
 }

@@ -106,6 +106,26 @@ fn both_stages_keep_the_contract_and_every_loss_falls() {
         assert!(s1.join(file).is_file(), "{file}");
     }
     assert_eq!(report.steps, 80);
+    // Every validation figure applies to the full model on annotated rows.
+    for (name, value) in [
+        ("val_act_teacher", report.val_act_teacher),
+        ("val_occ", report.val_occ),
+        ("val_iou", report.val_iou),
+        ("val_latent", report.val_latent),
+        ("val_latent_constant", report.val_latent_constant),
+        ("val_qa", report.val_qa),
+    ] {
+        assert!(value.is_some_and(f64::is_finite), "{name}: {value:?}");
+    }
+    assert!(report.val_latent_constant.unwrap() > 0.0);
+    let text = fs::read_to_string(s1.join("metrics.jsonl")).unwrap();
+    let val: Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    assert_eq!(val["kind"], "val");
+    for (key, value) in
+        [("latent_constant", report.val_latent_constant), ("act_teacher", report.val_act_teacher)]
+    {
+        assert!((val[key].as_f64().unwrap() - value.unwrap()).abs() < 1e-12, "{key}: {val}");
+    }
     let records = train_records(&s1);
     assert_eq!(records.len(), 80);
     // A 16 × 16 frame is one visual token, so occupancy and trajectory can mostly learn the

@@ -27,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use super::batch::Inputs;
-use super::losses::{StageKind, occupancy_loss, qa_loss, stage_loss};
+use super::losses::{StageKind, latent_loss, occupancy_loss, qa_loss, stage_loss};
 use super::samples::{Corpus, batch_rng};
 use super::tokenizer::train_tokenizer;
 use crate::checkpoint::TrainState;
@@ -73,10 +73,18 @@ pub struct StageReport {
     pub first_losses: BTreeMap<String, f64>,
     pub last_losses: BTreeMap<String, f64>,
     /// On validation rows, planning as at inference (student forcing): `L_act`, occupancy
-    /// `L_occ` and IoU of the annotated rows (absent without occupancy or annotated rows), `L_qa`.
+    /// `L_occ`, IoU and `L_latent` of the annotated rows (absent without occupancy or annotated
+    /// rows), `L_qa`.
     pub val_act: f64,
+    /// `L_act` with the action reading `Enc(O_GT)` (teacher forcing) on the batches whose rows
+    /// all have occupancy: what perfect perception would give (absent without CoT).
+    pub val_act_teacher: Option<f64>,
     pub val_occ: Option<f64>,
     pub val_iou: Option<f64>,
+    pub val_latent: Option<f64>,
+    /// The `L_latent` of the per-cell mean of the same rows' targets, the best prediction that
+    /// ignores its inputs: `val_latent` near it means the occupancy path does not read the frames.
+    pub val_latent_constant: Option<f64>,
     pub val_qa: Option<f64>,
 }
 
@@ -461,16 +469,22 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         first_losses: first.unwrap_or_default(),
         last_losses: last,
         val_act: evaluation.act,
+        val_act_teacher: evaluation.act_teacher,
         val_occ: evaluation.occ,
         val_iou: evaluation.iou,
+        val_latent: evaluation.latent,
+        val_latent_constant: evaluation.latent_constant,
         val_qa: evaluation.qa,
     };
     let mut record = serde_json::Map::new();
     record.insert("kind".into(), json!("val"));
     record.insert("step".into(), json!(report.steps));
     record.insert("act".into(), json!(report.val_act));
+    record.insert("act_teacher".into(), json!(report.val_act_teacher));
     record.insert("occ".into(), json!(report.val_occ));
     record.insert("iou".into(), json!(report.val_iou));
+    record.insert("latent".into(), json!(report.val_latent));
+    record.insert("latent_constant".into(), json!(report.val_latent_constant));
     record.insert("qa".into(), json!(report.val_qa));
     metrics.append(&record.into())?;
     setup.run.write_report(&report)?;
@@ -482,15 +496,50 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
     Ok(report)
 }
 
-/// `(L_act, L_occ, occupied IoU, L_qa)` on `val_rows` validation rows, planned as at inference.
-/// Validation means: `L_act`, `L_occ` and occupied IoU of the annotated rows, `L_qa`.
 struct Validation {
     act: f64,
+    act_teacher: Option<f64>,
     occ: Option<f64>,
     iou: Option<f64>,
+    latent: Option<f64>,
+    latent_constant: Option<f64>,
     qa: Option<f64>,
 }
 
+/// Per-cell running sums of latent maps `[C_z, x, y]`, for the best constant map's error.
+#[derive(Default)]
+struct LatentSpread {
+    sum: Option<Tensor<3>>,
+    squares: Option<Tensor<3>>,
+    maps: usize,
+}
+
+impl LatentSpread {
+    /// Adds the maps `[A, C_z, x, y]`.
+    fn add(&mut self, maps: &Tensor<4>) {
+        let [a, c, x, y] = maps.dims();
+        let sum = maps.clone().sum_dim(0).reshape([c, x, y]);
+        let squares = maps.clone().powi_scalar(2).sum_dim(0).reshape([c, x, y]);
+        self.sum = Some(self.sum.take().map_or(sum.clone(), |t| t + sum));
+        self.squares = Some(self.squares.take().map_or(squares.clone(), |t| t + squares));
+        self.maps += a;
+    }
+
+    /// The mean squared error of the per-cell mean of the maps added, against them: the lowest
+    /// `L_latent` of any prediction that ignores its inputs, on these maps.
+    fn constant_error(&self) -> Option<f64> {
+        let (sum, squares) = (self.sum.clone()?, self.squares.clone()?);
+        let n = self.maps as f64;
+        let mean = sum.div_scalar(n);
+        let variance = squares.div_scalar(n) - mean.powi_scalar(2);
+        Some(f64::from(variance.mean().into_scalar::<f32>()))
+    }
+}
+
+/// Validation means on `val_rows` rows: `L_act` planned as at inference (student forcing) and,
+/// where every row of a batch has occupancy, with the action reading `Enc(O_GT)` instead
+/// (teacher forcing: what perfect perception would give); `L_occ`, occupied IoU and `L_latent`
+/// of the annotated rows, with the best constant map's `L_latent` on the same rows; `L_qa`.
 fn validate(
     model: &SpanNav,
     inputs: &Inputs,
@@ -504,19 +553,32 @@ fn validate(
         .or_else(|_| inputs.corpus.weighted_tasks(&Default::default()))?;
     // Validation draws from its own stream, the same at the end of every run of a config.
     let mut rng = batch_rng(config.seed, u64::MAX, 0);
-    let (mut act, mut occ, mut batches, mut occ_batches) = (0.0, 0.0, 0usize, 0usize);
+    let (mut act, mut occ, mut latent, mut batches, mut occ_batches) = (0.0, 0.0, 0.0, 0usize, 0usize);
+    let (mut act_teacher, mut teacher_batches) = (0.0, 0usize);
     let mut iou = IouCounts::default();
+    let mut spread = LatentSpread::default();
     let mut done = 0;
     while done < sc.val_rows {
         let n = sc.batch_size.min(sc.val_rows - done);
         let drawn = inputs.corpus.draw_nav(&tasks, &config.span_nav.history, n, &mut rng);
         let nav = inputs.nav(model, &drawn, device)?;
-        let out = model.forward(&nav.inputs, None, Forcing::Student)?;
+        let out = model.forward(&nav.inputs, nav.occupancy.as_ref(), Forcing::Student)?;
         act += f64::from(super::losses::action_loss(&out.trajectory, &nav.trajectories).into_scalar::<f32>());
-        if let (Some(logits), Some(o)) = (&out.occupancy_logits, &nav.occupancy) {
+        if let (Some(logits), Some(z_out), Some(o)) = (&out.occupancy_logits, &out.z_out, &nav.occupancy) {
             occ += f64::from(occupancy_loss(logits, Some(o)).into_scalar::<f32>());
             iou.add(super::losses::rows(logits.clone(), &o.rows), o.grids.clone());
+            if let Some(target) = &out.z_target {
+                latent += f64::from(latent_loss(z_out, Some(target), Some(o)).into_scalar::<f32>());
+                spread.add(target);
+            }
             occ_batches += 1;
+            if config.span_nav.cot && o.rows.len() == n {
+                let teacher = model.forward(&nav.inputs, Some(o), Forcing::Teacher)?;
+                act_teacher += f64::from(
+                    super::losses::action_loss(&teacher.trajectory, &nav.trajectories).into_scalar::<f32>(),
+                );
+                teacher_batches += 1;
+            }
         }
         batches += 1;
         done += n;
@@ -536,8 +598,36 @@ fn validate(
     };
     Ok(Validation {
         act: act / batches.max(1) as f64,
+        act_teacher: (teacher_batches > 0).then(|| act_teacher / teacher_batches as f64),
         occ: (occ_batches > 0).then(|| occ / occ_batches as f64),
         iou: (occ_batches > 0).then(|| iou.iou()),
+        latent: spread.sum.is_some().then(|| latent / occ_batches as f64),
+        latent_constant: spread.constant_error(),
         qa,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    #[test]
+    fn the_constant_maps_error_is_the_per_cell_variance_over_every_batch() {
+        let device = Device::flex();
+        let batches: Vec<Tensor<4>> =
+            [3, 2].map(|a| Tensor::random([a, 2, 3, 2], Distribution::Normal(0.5, 2.0), &device)).into();
+        let mut spread = LatentSpread::default();
+        assert_eq!(spread.constant_error(), None);
+        batches.iter().for_each(|b| spread.add(b));
+        // Brute force: the per-cell mean of all five maps, then the mean squared error to it.
+        let all: Vec<f32> = Tensor::cat(batches, 0).into_data().try_to_vec::<f32>().unwrap();
+        let cells = 2 * 3 * 2;
+        let mean: Vec<f64> =
+            (0..cells).map(|c| (0..5).map(|m| f64::from(all[m * cells + c])).sum::<f64>() / 5.0).collect();
+        let error = (0..5 * cells).map(|i| (f64::from(all[i]) - mean[i % cells]).powi(2)).sum::<f64>()
+            / (5 * cells) as f64;
+        let got = spread.constant_error().unwrap();
+        assert!((got - error).abs() < 1e-4 * error, "{got} vs {error}");
+    }
 }
