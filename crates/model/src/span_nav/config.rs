@@ -64,8 +64,9 @@ pub struct ProjectorConfig {
     /// Width of the projectors' attention.
     pub width: usize,
     pub heads: usize,
-    /// Attention parts per spatial token (`width` each): with one token, the parts are what let
-    /// H2O's cells read different parts of it (see `projector`).
+    /// Attention parts per spatial token (`width` each): with one token, more than one part is
+    /// what lets H2O's cells read different parts of it (see `projector`). One by default: on
+    /// the small world 16 parts did not raise SR (docs/evaluation.md).
     pub parts: usize,
 }
 
@@ -109,7 +110,7 @@ impl Default for HistoryConfig {
 
 impl Default for ProjectorConfig {
     fn default() -> Self {
-        Self { width: 256, heads: 4, parts: 16 }
+        Self { width: 256, heads: 4, parts: 1 }
     }
 }
 
