@@ -83,9 +83,9 @@ pub struct OccToHidden {
     pub out_norm: LayerNorm,
     pub out_fc1: Linear,
     pub out_fc2: Linear,
-    /// `N`.
+    /// `S`.
     #[module(skip)]
-    tokens: usize,
+    parts: usize,
 }
 
 /// `N` hidden states `[B, N, hidden]` → latent map `[B, C_z, x, y]`.
@@ -134,7 +134,7 @@ impl OccToHidden {
             out_norm: LayerNorm::new(width, 1e-6, device),
             out_fc1: linear(parts * width, hidden, true, device),
             out_fc2: linear(hidden, hidden, true, device),
-            tokens,
+            parts,
         }
     }
 
@@ -145,8 +145,8 @@ impl OccToHidden {
         let [queries, width] = self.queries.dims();
         let q = self.queries.val().unsqueeze_dim::<3>(0).expand([b, queries, width]);
         let x = q.clone() + self.attn.forward(q, context);
-        let parts = self.out_norm.forward(x).reshape([b, self.tokens, queries / self.tokens * width]);
-        self.out_fc2.forward(gelu(self.out_fc1.forward(parts)))
+        let tokens = self.out_norm.forward(x).reshape([b, queries / self.parts, self.parts * width]);
+        self.out_fc2.forward(gelu(self.out_fc1.forward(tokens)))
     }
 }
 

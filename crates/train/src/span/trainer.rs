@@ -509,8 +509,8 @@ struct Validation {
 /// Per-cell running sums of latent maps `[C_z, x, y]`, for the best constant map's error.
 #[derive(Default)]
 struct LatentSpread {
-    sum: Option<Tensor<3>>,
-    squares: Option<Tensor<3>>,
+    /// `(Σ z, Σ z²)` over the maps added.
+    sums: Option<(Tensor<3>, Tensor<3>)>,
     maps: usize,
 }
 
@@ -520,15 +520,17 @@ impl LatentSpread {
         let [a, c, x, y] = maps.dims();
         let sum = maps.clone().sum_dim(0).reshape([c, x, y]);
         let squares = maps.clone().powi_scalar(2).sum_dim(0).reshape([c, x, y]);
-        self.sum = Some(self.sum.take().map_or(sum.clone(), |t| t + sum));
-        self.squares = Some(self.squares.take().map_or(squares.clone(), |t| t + squares));
+        self.sums = Some(match self.sums.take() {
+            Some((s, q)) => (s + sum, q + squares),
+            None => (sum, squares),
+        });
         self.maps += a;
     }
 
     /// The mean squared error of the per-cell mean of the maps added, against them: the lowest
     /// `L_latent` of any prediction that ignores its inputs, on these maps.
     fn constant_error(&self) -> Option<f64> {
-        let (sum, squares) = (self.sum.clone()?, self.squares.clone()?);
+        let (sum, squares) = self.sums.clone()?;
         let n = self.maps as f64;
         let mean = sum.div_scalar(n);
         let variance = squares.div_scalar(n) - mean.powi_scalar(2);
@@ -557,26 +559,26 @@ fn validate(
     let (mut act_teacher, mut teacher_batches) = (0.0, 0usize);
     let mut iou = IouCounts::default();
     let mut spread = LatentSpread::default();
+    let host = |t: Tensor<1>| f64::from(t.into_scalar::<f32>());
     let mut done = 0;
     while done < sc.val_rows {
         let n = sc.batch_size.min(sc.val_rows - done);
         let drawn = inputs.corpus.draw_nav(&tasks, &config.span_nav.history, n, &mut rng);
         let nav = inputs.nav(model, &drawn, device)?;
         let out = model.forward(&nav.inputs, nav.occupancy.as_ref(), Forcing::Student)?;
-        act += f64::from(super::losses::action_loss(&out.trajectory, &nav.trajectories).into_scalar::<f32>());
-        if let (Some(logits), Some(z_out), Some(o)) = (&out.occupancy_logits, &out.z_out, &nav.occupancy) {
-            occ += f64::from(occupancy_loss(logits, Some(o)).into_scalar::<f32>());
+        act += host(super::losses::action_loss(&out.trajectory, &nav.trajectories));
+        // With occupancy passed in, the forward returns its target `Enc(O_GT)` too.
+        if let (Some(logits), Some(z_out), Some(target), Some(o)) =
+            (&out.occupancy_logits, &out.z_out, &out.z_target, &nav.occupancy)
+        {
+            occ += host(occupancy_loss(logits, Some(o)));
             iou.add(super::losses::rows(logits.clone(), &o.rows), o.grids.clone());
-            if let Some(target) = &out.z_target {
-                latent += f64::from(latent_loss(z_out, Some(target), Some(o)).into_scalar::<f32>());
-                spread.add(target);
-            }
+            latent += host(latent_loss(z_out, Some(target), Some(o)));
+            spread.add(target);
             occ_batches += 1;
             if config.span_nav.cot && o.rows.len() == n {
                 let teacher = model.forward(&nav.inputs, Some(o), Forcing::Teacher)?;
-                act_teacher += f64::from(
-                    super::losses::action_loss(&teacher.trajectory, &nav.trajectories).into_scalar::<f32>(),
-                );
+                act_teacher += host(super::losses::action_loss(&teacher.trajectory, &nav.trajectories));
                 teacher_batches += 1;
             }
         }
@@ -588,9 +590,7 @@ fn validate(
         let mut total = 0.0;
         let chunks: Vec<&[usize]> = rows.chunks(sc.qa_batch_size).collect();
         for chunk in &chunks {
-            total += f64::from(
-                qa_loss(&model.qa_forward(&inputs.qa(model, chunk, device)?)?).into_scalar::<f32>(),
-            );
+            total += host(qa_loss(&model.qa_forward(&inputs.qa(model, chunk, device)?)?));
         }
         Some(total / chunks.len() as f64)
     } else {
@@ -601,7 +601,7 @@ fn validate(
         act_teacher: (teacher_batches > 0).then(|| act_teacher / teacher_batches as f64),
         occ: (occ_batches > 0).then(|| occ / occ_batches as f64),
         iou: (occ_batches > 0).then(|| iou.iou()),
-        latent: spread.sum.is_some().then(|| latent / occ_batches as f64),
+        latent: (occ_batches > 0).then(|| latent / occ_batches as f64),
         latent_constant: spread.constant_error(),
         qa,
     })
