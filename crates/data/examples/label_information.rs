@@ -37,7 +37,6 @@ struct Step {
 fn main() -> Result<()> {
     let root: PathBuf = std::env::args_os().nth(1).context("usage: label_information DATASET_DIR")?.into();
     let dataset = Dataset::open(&root)?;
-    let [_, nx, ny] = dataset.manifest().grid.shape_zxy();
     let (mut train, mut val) = (Vec::new(), Vec::new());
     for (line, episode) in dataset.episodes()?.enumerate() {
         let episode = episode?;
@@ -45,12 +44,7 @@ fn main() -> Result<()> {
             let Some(sample) = step.occupancy else { continue };
             let g = episode.goal.map_or([0.0, 0.0], |g| step.pose.inverse_transform_point(g));
             let d = g[0].hypot(g[1]).max(1e-9);
-            let dense = dataset.occupancy(sample)?.to_dense();
-            let mut footprint = vec![false; nx.div_ceil(POOL) * ny.div_ceil(POOL)];
-            for (i, _) in dense.iter().enumerate().filter(|(_, v)| **v > 0.5) {
-                let (x, y) = ((i / ny) % nx, i % ny);
-                footprint[(x / POOL) * ny.div_ceil(POOL) + y / POOL] = true;
-            }
+            let footprint = dataset.occupancy(sample)?.footprint(POOL);
             let label = step.trajectory.waypoints.iter().flat_map(|w| [w.x, w.y, w.theta]).collect();
             let s =
                 Step { task: episode.task, goal: [g[0] / d, g[1] / d, (d / 4.0).min(1.0)], footprint, label };

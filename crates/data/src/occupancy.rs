@@ -177,6 +177,25 @@ impl OccupancyGrid {
         Ok(self.overlap(other)?.iou())
     }
 
+    /// The coarse top-down footprint: `[⌈X / pool⌉, ⌈Y / pool⌉]` cells, row-major, each true when
+    /// any voxel of its `pool × pool` columns, at any height, is occupied.
+    pub fn footprint(&self, pool: usize) -> Vec<bool> {
+        let [nz, nx, ny] = self.spec.shape_zxy();
+        let pool = pool.max(1);
+        let fy = ny.div_ceil(pool);
+        let mut cells = vec![false; nx.div_ceil(pool) * fy];
+        for z in 0..nz {
+            for x in 0..nx {
+                for y in 0..ny {
+                    if self.get(Voxel { x, y, z }) {
+                        cells[(x / pool) * fy + y / pool] = true;
+                    }
+                }
+            }
+        }
+        cells
+    }
+
     /// Top-down picture: one pixel per (x, y) column scaled by `scale`, forward (+x) up and left
     /// (+y) left, occupied columns coloured by the height of their highest occupied voxel (dark
     /// blue low → yellow high), free columns white.

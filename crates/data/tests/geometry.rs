@@ -136,6 +136,26 @@ proptest! {
         }
         prop_assert_eq!(grid.count(), brute.iter().filter(|&&o| o).count() as u64);
     }
+
+    #[test]
+    fn footprint_marks_the_cells_over_any_occupied_voxel(
+        voxels in proptest::collection::vec((0usize..12, 0usize..6, 0usize..5), 0..20),
+        pool in 1usize..6,
+    ) {
+        let spec = small_grid(); // 12 (x) × 6 (y) × 5 (z)
+        let mut grid = OccupancyGrid::new(spec);
+        for &(x, y, z) in &voxels {
+            grid.set(Voxel { x, y, z }, true);
+        }
+        let (fx, fy) = (12usize.div_ceil(pool), 6usize.div_ceil(pool));
+        let footprint = grid.footprint(pool);
+        prop_assert_eq!(footprint.len(), fx * fy);
+        for (cell, &marked) in footprint.iter().enumerate() {
+            let (cx, cy) = (cell / fy, cell % fy);
+            let expected = voxels.iter().any(|&(x, y, _)| x / pool == cx && y / pool == cy);
+            prop_assert_eq!(marked, expected, "cell ({}, {})", cx, cy);
+        }
+    }
 }
 
 #[test]

@@ -59,7 +59,8 @@ impl Mlp {
     }
 }
 
-/// Steps as rows: features `[goal (3) | footprint (fx · fy)]` and labels `[M · 3]`.
+/// Steps as rows: features `[goal (3) | footprint (row-major `[⌈X / 4⌉, ⌈Y / 4⌉]`)]` and labels
+/// `[M · 3]`.
 #[derive(Default)]
 struct Rows {
     tasks: Vec<TaskKind>,
@@ -99,8 +100,7 @@ fn main() -> Result<()> {
         grid.y.min,
         grid.y.max
     );
-    let [_, nx, ny] = grid.shape_zxy();
-    let (fx, fy) = (nx.div_ceil(POOL), ny.div_ceil(POOL));
+    let fy = grid.shape_zxy()[2].div_ceil(POOL);
     let (mut train, mut held_out) = (Rows::default(), Rows::default());
     for (line, episode) in dataset.episodes()?.enumerate() {
         let episode = episode?;
@@ -109,12 +109,9 @@ fn main() -> Result<()> {
             let g = episode.goal.map_or([0.0, 0.0], |g| step.pose.inverse_transform_point(g));
             let d = g[0].hypot(g[1]).max(1e-9);
             let mut features = vec![(g[0] / d) as f32, (g[1] / d) as f32, (d / 4.0).min(1.0) as f32];
-            features.resize(3 + fx * fy, 0.0);
-            let dense = dataset.occupancy(sample)?.to_dense();
-            for (i, _) in dense.iter().enumerate().filter(|(_, v)| **v > 0.5) {
-                let (x, y) = ((i / ny) % nx, i % ny);
-                features[3 + (x / POOL) * fy + y / POOL] = 1.0;
-            }
+            features.extend(
+                dataset.occupancy(sample)?.footprint(POOL).into_iter().map(|c| f32::from(u8::from(c))),
+            );
             let labels: Vec<f32> = step
                 .trajectory
                 .waypoints

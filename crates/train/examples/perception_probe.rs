@@ -79,8 +79,6 @@ struct Rows {
 fn main() -> Result<()> {
     let root: PathBuf = std::env::args_os().nth(1).context("usage: perception_probe DATASET_DIR")?.into();
     let dataset = Dataset::open(&root)?;
-    let [_, nx, ny] = dataset.manifest().grid.shape_zxy();
-    let (fx, fy) = (nx.div_ceil(POOL), ny.div_ceil(POOL));
     let (mut train, mut held_out) = (Rows::default(), Rows::default());
     let mut frame_shape = None;
     for (line, episode) in dataset.episodes()?.enumerate() {
@@ -93,7 +91,10 @@ fn main() -> Result<()> {
         for step in &episode.steps {
             let Some(sample) = step.occupancy else { continue };
             let images = dataset.load_step_frames(step)?;
-            let shape = [3 * images.len(), images[0].height() as usize, images[0].width() as usize];
+            let first = images
+                .first()
+                .with_context(|| format!("episode line {}: a step without frames", line + 1))?;
+            let shape = [3 * images.len(), first.height() as usize, first.width() as usize];
             ensure!(
                 *frame_shape.get_or_insert(shape) == shape,
                 "{}: episode line {}: frames of shape {shape:?}, expected {:?}",
@@ -106,12 +107,8 @@ fn main() -> Result<()> {
                     rows.frames.extend(image.pixels().map(|p| f32::from(p[channel]) / 255.0));
                 }
             }
-            let mut footprint = vec![0f32; fx * fy];
-            for (i, _) in dataset.occupancy(sample)?.to_dense().iter().enumerate().filter(|(_, v)| **v > 0.5)
-            {
-                footprint[((i / ny) % nx / POOL) * fy + (i % ny) / POOL] = 1.0;
-            }
-            rows.footprints.extend(footprint);
+            let footprint = dataset.occupancy(sample)?.footprint(POOL);
+            rows.footprints.extend(footprint.into_iter().map(|c| f32::from(u8::from(c))));
             rows.count += 1;
         }
     }
@@ -119,7 +116,7 @@ fn main() -> Result<()> {
     ensure!(train.count > 0 && held_out.count > 0, "{}: no annotated steps in a split", root.display());
     println!("{} training rows, {} held-out rows, frames {c} × {h} × {w}", train.count, held_out.count);
 
-    let cells = fx * fy;
+    let cells = held_out.footprints.len() / held_out.count;
     let frequency: Vec<f32> = (0..cells)
         .map(|j| (0..train.count).map(|i| train.footprints[i * cells + j]).sum::<f32>() / train.count as f32)
         .collect();
