@@ -93,14 +93,15 @@ fn main() -> Result<()> {
     let root: PathBuf = std::env::args_os().nth(1).context("usage: map_probe DATASET_DIR")?.into();
     let dataset = Dataset::open(&root)?;
     let grid = dataset.manifest().grid;
+    let ny = grid.shape_zxy()[2];
     ensure!(
-        (grid.y.min + grid.y.max).abs() < 1e-9,
-        "{}: the mirror needs a grid symmetric in y, got [{}, {}]",
+        (grid.y.min + grid.y.max).abs() < 1e-9 && ny % POOL == 0,
+        "{}: the mirror needs a grid symmetric in y in whole {POOL}-cell blocks, got y in [{}, {}] over {ny} cells",
         root.display(),
         grid.y.min,
         grid.y.max
     );
-    let fy = grid.shape_zxy()[2].div_ceil(POOL);
+    let fy = ny / POOL;
     let (mut train, mut held_out) = (Rows::default(), Rows::default());
     for (line, episode) in dataset.episodes()?.enumerate() {
         let episode = episode?;
