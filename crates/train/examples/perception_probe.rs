@@ -91,16 +91,16 @@ fn main() -> Result<()> {
         for step in &episode.steps {
             let Some(sample) = step.occupancy else { continue };
             let images = dataset.load_step_frames(step)?;
-            let first = images
-                .first()
-                .with_context(|| format!("episode line {}: a step without frames", line + 1))?;
+            let first = images.first().with_context(|| {
+                format!("{}: episode line {}: a step without frames", root.display(), line + 1)
+            })?;
             let shape = [3 * images.len(), first.height() as usize, first.width() as usize];
+            let expected = *frame_shape.get_or_insert(shape);
             ensure!(
-                *frame_shape.get_or_insert(shape) == shape,
-                "{}: episode line {}: frames of shape {shape:?}, expected {:?}",
+                expected == shape,
+                "{}: episode line {}: frames of shape {shape:?}, expected {expected:?}",
                 root.display(),
-                line + 1,
-                frame_shape
+                line + 1
             );
             for image in &images {
                 for channel in 0..3 {
