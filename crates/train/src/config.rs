@@ -136,6 +136,9 @@ pub struct StageRun {
     pub ed_init: bool,
     /// A `train vqvae` run directory (its `model.safetensors`).
     pub vqvae_from: PathBuf,
+    /// Probability that a training navigation row is seen left–right mirrored (`span::mirror`;
+    /// validation rows never are). Needs a camera rig that is its own mirror image.
+    pub mirror: f64,
 }
 
 impl StageRun {
@@ -158,6 +161,7 @@ impl StageRun {
             gradient_checkpointing: false,
             ed_init: true,
             vqvae_from: PathBuf::from("runs/vqvae"),
+            mirror: 0.0,
         }
     }
 
@@ -272,6 +276,12 @@ impl Validate for StageRun {
             ("loss.vq", l.vq),
         ])?;
         data::config::require_positive("head_lr", self.head_lr)?;
+        if !(0.0..=1.0).contains(&self.mirror) {
+            return Err(Invalid::new(
+                "mirror",
+                format!("expected a probability in [0, 1], got {}", self.mirror),
+            ));
+        }
         self.optim.validate().map_err(|e| e.within("optim"))
     }
 }

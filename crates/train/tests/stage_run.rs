@@ -214,9 +214,12 @@ fn bad_input_stops_before_any_step() {
     assert!(format!("{err:#}").contains("projector_"), "{err:#}");
     assert!(!out.exists(), "no run directory for a bad config");
     let config = write_config(tmp.path(), 4, "");
-    let text = fs::read_to_string(&config)
-        .unwrap()
-        .replace("ed_init = false", "ed_init = true\nvqvae_from = \"nowhere\"");
+    let text = fs::read_to_string(&config).unwrap();
+    fs::write(&config, text.replacen("ed_init = false", "ed_init = false\nmirror = 1.5", 1)).unwrap();
+    let err = run(&args(StageKind::One, Some(config.clone()), &out, None, None, false)).unwrap_err();
+    assert!(format!("{err:#}").contains("stage1.mirror"), "{err:#}");
+    assert!(!out.exists());
+    let text = text.replace("ed_init = false", "ed_init = true\nvqvae_from = \"nowhere\"");
     fs::write(&config, text).unwrap();
     let err = run(&args(StageKind::One, Some(config.clone()), &out, None, None, false)).unwrap_err();
     assert!(format!("{err:#}").contains("stage1.vqvae_from"), "{err:#}");
@@ -303,4 +306,77 @@ fn stage1_starts_from_an_hf_qwen3_vl_directory() {
         };
         assert_eq!(to_f32(&mine), to_f32(&tensor), "{name}");
     }
+}
+
+/// A mirrored row's batch is the plain row's in the mirror: its waypoints' `y` and `θ` negated,
+/// its occupancy's y cells reversed, "left" and "right" swapped in its instruction and in the
+/// goal restated from the negated lateral offset (`span::mirror` checks the frames' flip).
+#[test]
+fn a_mirrored_row_is_the_row_in_the_mirror() {
+    use burn::prelude::*;
+    use data::dataset::Dataset;
+    use model::occ_vqvae::model::VqVaeConfig;
+    use model::qwen3vl::Qwen3VlConfig;
+    use model::qwen3vl::tokenizer::Tokenizer;
+    use model::span_nav::{SpanNav, SpanNavConfig, nav_prefix};
+    use train::span::batch::Inputs;
+    use train::span::mirror::mirror_words;
+    use train::span::samples::{Corpus, batch_rng};
+
+    let tmp = tempfile::tempdir().unwrap();
+    let dataset = Dataset::open(&micro_dataset()).unwrap();
+    let corpus = Corpus::load(&dataset, "train", true, &[]).unwrap();
+    let tokenizer_path = tmp.path().join("tokenizer.json");
+    let tokenizer_config = train::config::TokenizerConfig { vocab_size: 300, ..Default::default() };
+    train::span::tokenizer::train_tokenizer(&corpus.texts(), &tokenizer_config, &tokenizer_path).unwrap();
+    let tokenizer = Tokenizer::from_file(&tokenizer_path).unwrap();
+    let vlm = Qwen3VlConfig::load(&vlm_config()).unwrap();
+    let vqvae = VqVaeConfig {
+        height_slices: 4,
+        grid: [30, 20],
+        channels: 8,
+        channel_mult: vec![1, 2],
+        res_blocks: 1,
+        latent_dim: 8,
+        codes: 16,
+        beta: 1.0,
+    };
+    let device = Device::flex();
+    let model = SpanNav::new(&SpanNavConfig::default(), &vlm, &vqvae, &device);
+    let processor = model::span_nav::image_processor(&vlm);
+    let inputs = Inputs {
+        dataset: &dataset,
+        corpus: &corpus,
+        tokenizer: &tokenizer,
+        processor: &processor,
+        no_occupancy: &[],
+    };
+    let tasks = corpus.weighted_tasks(&Default::default()).unwrap();
+    let plain = corpus.draw_nav(&tasks, &model.config.history, 6, 0.0, &mut batch_rng(3, 0, 0));
+    assert!(plain.iter().all(|d| !d.mirrored), "no coin at probability 0");
+    let mirrored: Vec<_> =
+        plain.iter().cloned().map(|d| train::span::samples::DrawnNav { mirrored: true, ..d }).collect();
+    let (a, b) =
+        (inputs.nav(&model, &plain, &device).unwrap(), inputs.nav(&model, &mirrored, &device).unwrap());
+    let sign = Tensor::<1>::from_floats([1.0, -1.0, -1.0], &device).reshape([1, 1, 3]);
+    let expected = a.trajectories.clone().mul(sign);
+    assert_eq!(b.trajectories.into_data(), expected.into_data());
+    let (oa, ob) = (a.occupancy.unwrap(), b.occupancy.unwrap());
+    assert_eq!(oa.rows, ob.rows);
+    assert!(oa.grids.clone().sum().into_scalar::<f32>() > 0.0);
+    assert_eq!(ob.grids.into_data(), oa.grids.flip([3]).into_data());
+    let mut swapped = 0;
+    for (d, (ra, rb)) in plain.iter().zip(a.inputs.iter().zip(&b.inputs)) {
+        let instruction = &corpus.episodes[d.row.episode].instruction;
+        assert_eq!(rb.prefix, tokenizer.encode(&nav_prefix(&mirror_words(instruction))).unwrap());
+        swapped += usize::from(ra.prefix != rb.prefix);
+        let text = |ids: &[u32]| tokenizer.decode(ids, false).unwrap();
+        assert_eq!(
+            text(&rb.suffix),
+            mirror_words(&text(&ra.suffix)),
+            "the restated goal turns to the other side"
+        );
+        assert_eq!(ra.frames.len(), rb.frames.len());
+    }
+    assert!(swapped > 0, "some instruction names a side");
 }

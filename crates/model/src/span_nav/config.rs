@@ -83,6 +83,10 @@ pub struct ActionHeadConfig {
     pub hidden: usize,
     /// Linear layers (≥ 1); GELU between them.
     pub layers: usize,
+    /// `true`: the head reads the step's `N` spatial input tokens `O2H(z_in)` beside `E_act`, a
+    /// skip around the LLM that the paper does not have (docs/span-nav.md). Needs the spatial
+    /// input, so `occupancy` and `cot`.
+    pub reads_spatial_input: bool,
 }
 
 impl Default for SpanNavConfig {
@@ -116,7 +120,7 @@ impl Default for ProjectorConfig {
 
 impl Default for ActionHeadConfig {
     fn default() -> Self {
-        Self { hidden: 256, layers: 3 }
+        Self { hidden: 256, layers: 3, reads_spatial_input: false }
     }
 }
 
@@ -160,6 +164,12 @@ impl Validate for SpanNavConfig {
                 format!("expected a value in (0, 1], got {}", self.history.floor),
             ));
         }
+        if self.action_head.reads_spatial_input && !(self.occupancy && self.cot) {
+            return Err(Invalid::new(
+                "action_head.reads_spatial_input",
+                "needs occupancy = true and cot = true (without them there is no spatial input to read)",
+            ));
+        }
         if !self.occupancy && self.spatial == SpatialMode::Discrete {
             return Err(Invalid::new(
                 "spatial",
@@ -185,6 +195,9 @@ mod tests {
         assert_eq!(c.validate().unwrap_err().key, "history.floor");
         let c = SpanNavConfig { spatial_tokens: 0, ..SpanNavConfig::default() };
         assert_eq!(c.validate().unwrap_err().key, "spatial_tokens");
+        let mut c = SpanNavConfig { cot: false, ..SpanNavConfig::default() };
+        c.action_head.reads_spatial_input = true;
+        assert_eq!(c.validate().unwrap_err().key, "action_head.reads_spatial_input");
         let parsed: Result<SpanNavConfig, _> = toml::from_str("spatial_token = 4");
         assert!(parsed.unwrap_err().to_string().contains("spatial_token"));
         let parsed: SpanNavConfig = toml::from_str("spatial = \"discrete\"\nspatial_tokens = 4").unwrap();

@@ -13,7 +13,8 @@
 //! `h_out` (the spatial query outputs) → `z_out = H2O(h_out)` → occupancy logits `Dec(z_out)`;
 //! `z_in` is `Enc(O_GT)` in teacher forcing, `z_out` in student forcing and at inference, where
 //! `[spatial input][action query]` run as a continuation on the prefix's KV cache. The action
-//! query's output `E_act` → action head → `M × (x, y, θ)`.
+//! query's output `E_act` → action head → `M × (x, y, θ)`; with `action_head.reads_spatial_input`
+//! the head also reads the spatial input `O2H(z_in)` itself, beside `E_act`.
 
 use burn::module::Param;
 use burn::prelude::*;
@@ -183,13 +184,14 @@ impl SpanNav {
         });
         let zeros = |rows: usize| Param::from_tensor(Tensor::zeros([rows, hidden], device));
         let a = &config.action_head;
+        let head_input = if a.reads_spatial_input { (1 + config.spatial_tokens) * hidden } else { hidden };
         Self {
             vlm: Qwen3Vl::new(vlm, device),
             spatial,
             action_query: learned(1, hidden, device),
             view_embed: zeros(config.views),
             time_embed: zeros(config.history.max_age + 1),
-            action_head: ActionHead::new(hidden, a.hidden, a.layers, config.waypoints, device),
+            action_head: ActionHead::new(head_input, a.hidden, a.layers, config.waypoints, device),
             config: config.clone(),
             latent,
         }
@@ -530,7 +532,7 @@ impl SpanNav {
         let Some(spatial) = &self.spatial else {
             let h = self.run(&e, 0..s, None, None);
             return Ok(NavOutput {
-                trajectory: self.action_head.forward(h.narrow(1, action_col, 1).reshape([b, hidden])),
+                trajectory: self.action_head.forward(h.narrow(1, action_col, 1).reshape([b, hidden]), None),
                 z_out: None,
                 occupancy_logits: None,
                 z_target: None,
@@ -547,7 +549,7 @@ impl SpanNav {
             let (z_out, logits, vq_loss, _) =
                 self.predict_spatial(spatial, h.clone().narrow(1, query_start, n));
             return Ok(NavOutput {
-                trajectory: self.action_head.forward(h.narrow(1, action_col, 1).reshape([b, hidden])),
+                trajectory: self.action_head.forward(h.narrow(1, action_col, 1).reshape([b, hidden]), None),
                 z_out: Some(z_out),
                 occupancy_logits: Some(logits),
                 z_target,
@@ -571,7 +573,7 @@ impl SpanNav {
                 })
             }
         };
-        let (e_act, predicted) = match z_in {
+        let (e_act, h_in, predicted) = match z_in {
             Some(z_in) => {
                 let want = [b, self.latent[0], self.latent[1], self.latent[2]];
                 if z_in.dims() != want {
@@ -580,24 +582,27 @@ impl SpanNav {
                         z_in.dims()
                     )));
                 }
-                let h = self.run(&e, 0..s, Some(to_rows(spatial.o2h.forward(z_in))), None);
+                let h_in = spatial.o2h.forward(z_in);
+                let h = self.run(&e, 0..s, Some(to_rows(h_in.clone())), None);
                 let predicted = self.predict_spatial(spatial, h.clone().narrow(1, query_start, n));
-                (h.narrow(1, action_col, 1), predicted)
+                (h.narrow(1, action_col, 1), h_in, predicted)
             }
             None => {
                 let prefix_end = query_start + n;
                 let mut cache = KvCache::new();
                 let h = self.run(&e, 0..prefix_end, None, Some(&mut cache));
                 let predicted = self.predict_spatial(spatial, h.narrow(1, query_start, n));
-                let z_in = predicted.3.clone();
-                let rest =
-                    self.run(&e, prefix_end..s, Some(to_rows(spatial.o2h.forward(z_in))), Some(&mut cache));
-                (rest.narrow(1, s - 1 - prefix_end, 1), predicted)
+                let h_in = spatial.o2h.forward(predicted.3.clone());
+                let rest = self.run(&e, prefix_end..s, Some(to_rows(h_in.clone())), Some(&mut cache));
+                (rest.narrow(1, s - 1 - prefix_end, 1), h_in, predicted)
             }
         };
         let (z_out, logits, vq_loss, _) = predicted;
         Ok(NavOutput {
-            trajectory: self.action_head.forward(e_act.reshape([b, hidden])),
+            trajectory: self.action_head.forward(
+                e_act.reshape([b, hidden]),
+                self.config.action_head.reads_spatial_input.then(|| h_in.reshape([b, n * hidden])),
+            ),
             z_out: Some(z_out),
             occupancy_logits: Some(logits),
             z_target,

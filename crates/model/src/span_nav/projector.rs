@@ -180,8 +180,8 @@ impl HiddenToOcc {
     }
 }
 
-/// The action head: `E_act [B, hidden]` → trajectory `[B, M, 3]` through `layers` linear layers
-/// with GELU between them.
+/// The action head: `E_act [B, hidden]`, beside it the spatial input tokens `[B, N · hidden]` when
+/// it reads them, → trajectory `[B, M, 3]` through `layers` linear layers with GELU between them.
 #[derive(Module, Debug)]
 pub struct ActionHead {
     pub layers: Vec<Linear>,
@@ -190,18 +190,24 @@ pub struct ActionHead {
 }
 
 impl ActionHead {
-    pub fn new(hidden: usize, width: usize, layers: usize, waypoints: usize, device: &Device) -> Self {
-        let sizes: Vec<usize> = std::iter::once(hidden)
+    /// `input`: the width of what it reads (`hidden`, or `(1 + N) · hidden` with the spatial
+    /// input).
+    pub fn new(input: usize, width: usize, layers: usize, waypoints: usize, device: &Device) -> Self {
+        let sizes: Vec<usize> = std::iter::once(input)
             .chain(std::iter::repeat_n(width, layers - 1))
             .chain([waypoints * 3])
             .collect();
         Self { layers: sizes.windows(2).map(|w| linear(w[0], w[1], true, device)).collect(), waypoints }
     }
 
-    pub fn forward(&self, e_act: Tensor<2>) -> Tensor<3> {
+    /// `e_act [B, hidden]`, `spatial_input [B, N · hidden]` (for a head that reads it).
+    pub fn forward(&self, e_act: Tensor<2>, spatial_input: Option<Tensor<2>>) -> Tensor<3> {
         let b = e_act.dims()[0];
         let last = self.layers.len() - 1;
-        let mut x = e_act;
+        let mut x = match spatial_input {
+            Some(s) => Tensor::cat(vec![e_act, s], 1),
+            None => e_act,
+        };
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(x);
             if i < last {
@@ -229,7 +235,7 @@ mod tests {
             let back = HiddenToOcc::new(latent, 24, shape, &device).forward(h);
             assert_eq!(back.dims(), [2, 4, 6, 5]);
         }
-        let t = ActionHead::new(24, 32, 3, 8, &device).forward(Tensor::zeros([2, 24], &device));
+        let t = ActionHead::new(24, 32, 3, 8, &device).forward(Tensor::zeros([2, 24], &device), None);
         assert_eq!(t.dims(), [2, 8, 3]);
     }
 

@@ -1,6 +1,7 @@
 //! Drawn rows → model inputs: prompts through the tokenizer, frames through Qwen3-VL's image
 //! processor and the vision encoder (one pass per micro-batch), history frames pooled,
-//! ground-truth occupancy and trajectories as tensors.
+//! ground-truth occupancy and trajectories as tensors; a mirrored row all of it in the mirror
+//! (`super::mirror`).
 
 use anyhow::{Context, Result, bail};
 use burn::prelude::*;
@@ -11,8 +12,9 @@ use model::qwen3vl::preprocess::ImageProcessor;
 use model::qwen3vl::tokenizer::Tokenizer;
 use model::span_nav::{MarkedFrame, NavInput, Occupancy, QaInput, SpanNav};
 
+use super::mirror::{mirror_dense_y, mirror_frame, mirror_point, mirror_waypoint, mirror_words};
 use super::samples::{Corpus, DrawnNav};
-use model::span_nav::{nav_prefix, qa_prompt, step_suffix};
+use model::span_nav::{nav_prefix, nav_suffix, qa_prompt, step_goal};
 
 /// What turns rows into inputs.
 pub struct Inputs<'a> {
@@ -57,12 +59,15 @@ impl Inputs<'_> {
             for &s in d.history.iter().chain([&d.row.step]) {
                 images.extend(self.dataset.load_step_frames(&episode.steps[s])?);
             }
+            if d.mirrored {
+                images = images.iter().map(mirror_frame).collect();
+            }
             visuals.push(self.preprocess(&images, device)?);
         }
         let encoded = model.encode_frames(&visuals.iter().collect::<Vec<_>>())?;
         let mut inputs = Vec::with_capacity(drawn.len());
         let mut trajectory_values = Vec::new();
-        let (mut rows, mut samples) = (Vec::new(), Vec::new());
+        let (mut rows, mut samples, mut mirrored) = (Vec::new(), Vec::new(), Vec::new());
         for (r, (d, tokens)) in drawn.iter().zip(encoded).enumerate() {
             let episode = &self.corpus.episodes[d.row.episode];
             let steps: Vec<usize> = d.history.iter().copied().chain([d.row.step]).collect();
@@ -76,20 +81,25 @@ impl Inputs<'_> {
                 })
                 .collect();
             let step = &episode.steps[d.row.step];
+            let goal = step_goal(model.config.goal_each_step, episode.task, episode.goal, &step.pose);
+            let (instruction, goal) = if d.mirrored {
+                (mirror_words(&episode.instruction), goal.map(mirror_point))
+            } else {
+                (episode.instruction.clone(), goal)
+            };
             inputs.push(NavInput {
-                prefix: encode(self.tokenizer, &nav_prefix(&episode.instruction))?,
+                prefix: encode(self.tokenizer, &nav_prefix(&instruction))?,
                 frames,
-                suffix: encode(
-                    self.tokenizer,
-                    &step_suffix(&model.config, episode.task, episode.goal, &step.pose),
-                )?,
+                suffix: encode(self.tokenizer, &nav_suffix(goal))?,
             });
-            trajectory_values.extend(
-                step.trajectory.waypoints.iter().flat_map(|w| [w.x as f32, w.y as f32, w.theta as f32]),
-            );
+            trajectory_values.extend(step.trajectory.waypoints.iter().flat_map(|w| {
+                let waypoint = [w.x as f32, w.y as f32, w.theta as f32];
+                if d.mirrored { mirror_waypoint(waypoint) } else { waypoint }
+            }));
             if let Some(sample) = self.corpus.occupancy(d.row, self.no_occupancy) {
                 rows.push(r);
                 samples.push(sample);
+                mirrored.push(d.mirrored);
             }
         }
         let m = model.config.waypoints;
@@ -100,6 +110,9 @@ impl Inputs<'_> {
             let [z, x, y] = self.dataset.manifest().grid.shape_zxy();
             let mut dense = vec![0.0f32; samples.len() * z * x * y];
             self.dataset.occupancy_dense_batch(&samples, &mut dense)?;
+            for (grid, _) in dense.chunks_exact_mut(z * x * y).zip(&mirrored).filter(|(_, m)| **m) {
+                mirror_dense_y(grid, y);
+            }
             let grids = Tensor::from_data(TensorData::new(dense, [samples.len(), z, x, y]), device);
             Some(Occupancy { grids, rows })
         };

@@ -4,6 +4,7 @@
 pub mod batch;
 pub mod export;
 pub mod losses;
+pub mod mirror;
 pub mod samples;
 pub mod tokenizer;
 pub mod trainer;

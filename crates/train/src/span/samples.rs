@@ -25,11 +25,13 @@ pub struct NavRow {
     pub step: usize,
 }
 
-/// A navigation row drawn for a batch, with the history steps it sees (oldest first).
+/// A navigation row drawn for a batch, with the history steps it sees (oldest first) and whether
+/// it is seen in the mirror (`span::mirror`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct DrawnNav {
     pub row: NavRow,
     pub history: Vec<usize>,
+    pub mirrored: bool,
 }
 
 /// The rows of one split.
@@ -128,12 +130,14 @@ impl Corpus {
         Ok(tasks)
     }
 
-    /// `count` navigation rows for micro-batch `(step, micro)`.
+    /// `count` navigation rows for micro-batch `(step, micro)`, each mirrored with probability
+    /// `mirror` (no coin is drawn at 0, so such draws equal those from before the mirror existed).
     pub fn draw_nav(
         &self,
         tasks: &[(TaskKind, f64)],
         history: &HistoryConfig,
         count: usize,
+        mirror: f64,
         rng: &mut Rng,
     ) -> Vec<DrawnNav> {
         let total: f64 = tasks.iter().map(|t| t.1).sum();
@@ -150,6 +154,7 @@ impl Corpus {
                 DrawnNav {
                     row,
                     history: sample_history(row.step, history.frames, history.decay, history.floor, seed),
+                    mirrored: mirror > 0.0 && rng.unit() < mirror,
                 }
             })
             .collect()

@@ -212,6 +212,18 @@ fn check_stage(
         );
     }
     let sc = args.stage.run_config(config);
+    if sc.mirror > 0.0 {
+        let manifest = dataset.manifest();
+        if let Some(why) = super::mirror::check_mirrorable(&manifest.cameras, &manifest.grid) {
+            bail!(
+                "{}: key `stage{}.mirror` = {}, but dataset {} cannot be mirrored: {why}",
+                config_path.display(),
+                args.stage.number(),
+                sc.mirror,
+                dataset.root().display()
+            );
+        }
+    }
     let train = Corpus::load(&dataset, "train", args.stage == StageKind::One, &sc.no_occupancy_tasks)?;
     let val = Corpus::load(&dataset, "val", false, &sc.no_occupancy_tasks)?;
     if !args.resume {
@@ -381,7 +393,7 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         let mut accumulator = GradientsAccumulator::<SpanNav>::new();
         for micro in 0..sc.grad_accum {
             let mut rng = batch_rng(config.seed, step, micro);
-            let drawn = corpus.draw_nav(&tasks, &config.span_nav.history, sc.batch_size, &mut rng);
+            let drawn = corpus.draw_nav(&tasks, &config.span_nav.history, sc.batch_size, sc.mirror, &mut rng);
             let qa_rows = corpus.draw_qa(sc.qa_batch_size, &mut rng);
             let nav = inputs.nav(&model, &drawn, &device)?;
             let out = model.forward(&nav.inputs, nav.occupancy.as_ref(), stage.forcing())?;
@@ -563,7 +575,7 @@ fn validate(
     let mut done = 0;
     while done < sc.val_rows {
         let n = sc.batch_size.min(sc.val_rows - done);
-        let drawn = inputs.corpus.draw_nav(&tasks, &config.span_nav.history, n, &mut rng);
+        let drawn = inputs.corpus.draw_nav(&tasks, &config.span_nav.history, n, 0.0, &mut rng);
         let nav = inputs.nav(model, &drawn, device)?;
         let out = model.forward(&nav.inputs, nav.occupancy.as_ref(), Forcing::Student)?;
         act += host(super::losses::action_loss(&out.trajectory, &nav.trajectories));
