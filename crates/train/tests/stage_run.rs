@@ -315,10 +315,9 @@ fn stage1_starts_from_an_hf_qwen3_vl_directory() {
 fn a_mirrored_row_is_the_row_in_the_mirror() {
     use burn::prelude::*;
     use data::dataset::Dataset;
-    use model::occ_vqvae::model::VqVaeConfig;
     use model::qwen3vl::Qwen3VlConfig;
     use model::qwen3vl::tokenizer::Tokenizer;
-    use model::span_nav::{SpanNav, SpanNavConfig, nav_prefix};
+    use model::span_nav::{SpanNav, nav_prefix};
     use train::span::batch::Inputs;
     use train::span::mirror::mirror_words;
     use train::span::samples::{Corpus, batch_rng};
@@ -326,23 +325,14 @@ fn a_mirrored_row_is_the_row_in_the_mirror() {
     let tmp = tempfile::tempdir().unwrap();
     let dataset = Dataset::open(&micro_dataset()).unwrap();
     let corpus = Corpus::load(&dataset, "train", true, &[]).unwrap();
+    let path = write_config(tmp.path(), 1, "");
+    let config: train::config::TrainConfig = toml::from_str(&fs::read_to_string(path).unwrap()).unwrap();
     let tokenizer_path = tmp.path().join("tokenizer.json");
-    let tokenizer_config = train::config::TokenizerConfig { vocab_size: 300, ..Default::default() };
-    train::span::tokenizer::train_tokenizer(&corpus.texts(), &tokenizer_config, &tokenizer_path).unwrap();
+    train::span::tokenizer::train_tokenizer(&corpus.texts(), &config.tokenizer, &tokenizer_path).unwrap();
     let tokenizer = Tokenizer::from_file(&tokenizer_path).unwrap();
     let vlm = Qwen3VlConfig::load(&vlm_config()).unwrap();
-    let vqvae = VqVaeConfig {
-        height_slices: 4,
-        grid: [30, 20],
-        channels: 8,
-        channel_mult: vec![1, 2],
-        res_blocks: 1,
-        latent_dim: 8,
-        codes: 16,
-        beta: 1.0,
-    };
     let device = Device::flex();
-    let model = SpanNav::new(&SpanNavConfig::default(), &vlm, &vqvae, &device);
+    let model = SpanNav::new(&config.span_nav, &vlm, &config.vqvae.model, &device);
     let processor = model::span_nav::image_processor(&vlm);
     let inputs = Inputs {
         dataset: &dataset,
