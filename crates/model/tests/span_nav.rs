@@ -119,26 +119,23 @@ fn the_action_sees_the_spatial_input_and_the_spatial_query_does_not() {
     assert!(max_diff(a.occupancy_logits.unwrap(), b.occupancy_logits.unwrap()) < 1e-6);
 }
 
-/// With `action_head.reads_spatial_input` the head's input is `[E_act ; O2H(z_in)]`: with the
-/// weights that read `E_act` zeroed, the plan is the head applied to the spatial input alone, in
-/// a full forward on a given latent and on the KV cache after predicting `z_out` alike.
+/// With `action_head.reads_latent` the head's input is `[E_act ; z_in]`: with the weights that
+/// read `E_act` zeroed, the plan is the head applied to the latent alone, in a full forward on a
+/// given latent and on the KV cache after predicting `z_out` alike.
 #[test]
-fn a_head_that_reads_the_spatial_input_reads_o2h_of_z_in() {
+fn a_head_that_reads_the_latent_reads_z_in() {
     let device = Device::flex();
     let mut c = config();
-    c.spatial_tokens = 2;
-    c.action_head.reads_spatial_input = true;
+    c.action_head.reads_latent = true;
     let mut model = build(&c, &device);
-    let hidden = 32;
+    let (hidden, latent) = (32, 4 * 8 * 6);
     let first = &mut model.action_head.layers[0];
-    assert_eq!(first.weight.dims(), [3 * hidden, 24], "E_act and two spatial tokens");
-    let keep = Tensor::<2>::ones([3 * hidden, 24], &device)
+    assert_eq!(first.weight.dims(), [hidden + latent, 24], "E_act and the latent");
+    let keep = Tensor::<2>::ones([hidden + latent, 24], &device)
         .slice_assign([0..hidden, 0..24], Tensor::zeros([hidden, 24], &device));
     first.weight = first.weight.clone().map(|w| w.mul(keep));
-    let spatial = model.spatial.as_ref().unwrap();
     let head_on = |z: Tensor<4>| {
-        let h_in = spatial.o2h.forward(z).reshape([2, 2 * hidden]);
-        model.action_head.forward(Tensor::zeros([2, hidden], &device), Some(h_in))
+        model.action_head.forward(Tensor::zeros([2, hidden], &device), Some(z.reshape([2, latent])))
     };
     let z = Tensor::<4>::random([2, 4, 8, 6], Distribution::Normal(0.0, 1.0), &device);
     let given = run(&model, Forcing::Latent(Box::new(z.clone())), None, &device);
@@ -258,8 +255,8 @@ fn every_ablation_variant_runs_forward_and_backward() {
     variants.push(("w/o occupancy", SpanNavConfig { occupancy: false, ..base.clone() }));
     variants.push(("w/o cot", SpanNavConfig { cot: false, ..base.clone() }));
     let mut skip = base.clone();
-    skip.action_head.reads_spatial_input = true;
-    variants.push(("head reads the spatial input", skip));
+    skip.action_head.reads_latent = true;
+    variants.push(("head reads the latent", skip));
     for n in [4, 16, 150] {
         variants.push(("N tokens", SpanNavConfig { spatial_tokens: n, ..base.clone() }));
     }

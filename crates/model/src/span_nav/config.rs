@@ -83,10 +83,10 @@ pub struct ActionHeadConfig {
     pub hidden: usize,
     /// Linear layers (≥ 1); GELU between them.
     pub layers: usize,
-    /// `true`: the head reads the step's `N` spatial input tokens `O2H(z_in)` beside `E_act`, a
-    /// skip around the LLM that the paper does not have (docs/span-nav.md). Needs the spatial
-    /// input, so `occupancy` and `cot`.
-    pub reads_spatial_input: bool,
+    /// `true`: the head reads the action's latent `z_in` (`[C_z, x, y]` flattened) beside
+    /// `E_act`, a path around O2H and the LLM that the paper does not have (docs/span-nav.md).
+    /// Needs the spatial input, so `occupancy` and `cot`.
+    pub reads_latent: bool,
 }
 
 impl Default for SpanNavConfig {
@@ -120,7 +120,7 @@ impl Default for ProjectorConfig {
 
 impl Default for ActionHeadConfig {
     fn default() -> Self {
-        Self { hidden: 256, layers: 3, reads_spatial_input: false }
+        Self { hidden: 256, layers: 3, reads_latent: false }
     }
 }
 
@@ -164,9 +164,9 @@ impl Validate for SpanNavConfig {
                 format!("expected a value in (0, 1], got {}", self.history.floor),
             ));
         }
-        if self.action_head.reads_spatial_input && !(self.occupancy && self.cot) {
+        if self.action_head.reads_latent && !(self.occupancy && self.cot) {
             return Err(Invalid::new(
-                "action_head.reads_spatial_input",
+                "action_head.reads_latent",
                 "needs occupancy = true and cot = true (without them there is no spatial input to read)",
             ));
         }
@@ -196,8 +196,8 @@ mod tests {
         let c = SpanNavConfig { spatial_tokens: 0, ..SpanNavConfig::default() };
         assert_eq!(c.validate().unwrap_err().key, "spatial_tokens");
         let mut c = SpanNavConfig { cot: false, ..SpanNavConfig::default() };
-        c.action_head.reads_spatial_input = true;
-        assert_eq!(c.validate().unwrap_err().key, "action_head.reads_spatial_input");
+        c.action_head.reads_latent = true;
+        assert_eq!(c.validate().unwrap_err().key, "action_head.reads_latent");
         let parsed: Result<SpanNavConfig, _> = toml::from_str("spatial_token = 4");
         assert!(parsed.unwrap_err().to_string().contains("spatial_token"));
         let parsed: SpanNavConfig = toml::from_str("spatial = \"discrete\"\nspatial_tokens = 4").unwrap();

@@ -13,8 +13,8 @@
 //! `h_out` (the spatial query outputs) → `z_out = H2O(h_out)` → occupancy logits `Dec(z_out)`;
 //! `z_in` is `Enc(O_GT)` in teacher forcing, `z_out` in student forcing and at inference, where
 //! `[spatial input][action query]` run as a continuation on the prefix's KV cache. The action
-//! query's output `E_act` → action head → `M × (x, y, θ)`; with `action_head.reads_spatial_input`
-//! the head also reads the spatial input `O2H(z_in)` itself, beside `E_act`.
+//! query's output `E_act` → action head → `M × (x, y, θ)`; with `action_head.reads_latent` the
+//! head also reads `z_in` itself, flattened, beside `E_act`.
 
 use burn::module::Param;
 use burn::prelude::*;
@@ -184,7 +184,7 @@ impl SpanNav {
         });
         let zeros = |rows: usize| Param::from_tensor(Tensor::zeros([rows, hidden], device));
         let a = &config.action_head;
-        let head_input = if a.reads_spatial_input { (1 + config.spatial_tokens) * hidden } else { hidden };
+        let head_input = if a.reads_latent { hidden + latent.iter().product::<usize>() } else { hidden };
         Self {
             vlm: Qwen3Vl::new(vlm, device),
             spatial,
@@ -573,7 +573,7 @@ impl SpanNav {
                 })
             }
         };
-        let (e_act, h_in, predicted) = match z_in {
+        let (e_act, z_in, predicted) = match z_in {
             Some(z_in) => {
                 let want = [b, self.latent[0], self.latent[1], self.latent[2]];
                 if z_in.dims() != want {
@@ -582,26 +582,30 @@ impl SpanNav {
                         z_in.dims()
                     )));
                 }
-                let h_in = spatial.o2h.forward(z_in);
-                let h = self.run(&e, 0..s, Some(to_rows(h_in.clone())), None);
+                let h = self.run(&e, 0..s, Some(to_rows(spatial.o2h.forward(z_in.clone()))), None);
                 let predicted = self.predict_spatial(spatial, h.clone().narrow(1, query_start, n));
-                (h.narrow(1, action_col, 1), h_in, predicted)
+                (h.narrow(1, action_col, 1), z_in, predicted)
             }
             None => {
                 let prefix_end = query_start + n;
                 let mut cache = KvCache::new();
                 let h = self.run(&e, 0..prefix_end, None, Some(&mut cache));
                 let predicted = self.predict_spatial(spatial, h.narrow(1, query_start, n));
-                let h_in = spatial.o2h.forward(predicted.3.clone());
-                let rest = self.run(&e, prefix_end..s, Some(to_rows(h_in.clone())), Some(&mut cache));
-                (rest.narrow(1, s - 1 - prefix_end, 1), h_in, predicted)
+                let z_in = predicted.3.clone();
+                let rest = self.run(
+                    &e,
+                    prefix_end..s,
+                    Some(to_rows(spatial.o2h.forward(z_in.clone()))),
+                    Some(&mut cache),
+                );
+                (rest.narrow(1, s - 1 - prefix_end, 1), z_in, predicted)
             }
         };
         let (z_out, logits, vq_loss, _) = predicted;
         Ok(NavOutput {
             trajectory: self.action_head.forward(
                 e_act.reshape([b, hidden]),
-                self.config.action_head.reads_spatial_input.then(|| h_in.reshape([b, n * hidden])),
+                self.config.action_head.reads_latent.then(|| z_in.reshape([b as i32, -1])),
             ),
             z_out: Some(z_out),
             occupancy_logits: Some(logits),

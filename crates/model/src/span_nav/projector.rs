@@ -180,8 +180,8 @@ impl HiddenToOcc {
     }
 }
 
-/// The action head: `E_act [B, hidden]`, beside it the spatial input tokens `[B, N · hidden]` when
-/// it reads them, → trajectory `[B, M, 3]` through `layers` linear layers with GELU between them.
+/// The action head: `E_act [B, hidden]`, beside it the latent `z_in` `[B, C_z · x · y]` when it
+/// reads it, → trajectory `[B, M, 3]` through `layers` linear layers with GELU between them.
 #[derive(Module, Debug)]
 pub struct ActionHead {
     pub layers: Vec<Linear>,
@@ -190,8 +190,7 @@ pub struct ActionHead {
 }
 
 impl ActionHead {
-    /// `input`: the width of what it reads (`hidden`, or `(1 + N) · hidden` with the spatial
-    /// input).
+    /// `input`: the width of what it reads (`hidden`, or `hidden + C_z · x · y` with the latent).
     pub fn new(input: usize, width: usize, layers: usize, waypoints: usize, device: &Device) -> Self {
         let sizes: Vec<usize> = std::iter::once(input)
             .chain(std::iter::repeat_n(width, layers - 1))
@@ -200,12 +199,12 @@ impl ActionHead {
         Self { layers: sizes.windows(2).map(|w| linear(w[0], w[1], true, device)).collect(), waypoints }
     }
 
-    /// `e_act [B, hidden]`, `spatial_input [B, N · hidden]` (for a head that reads it).
-    pub fn forward(&self, e_act: Tensor<2>, spatial_input: Option<Tensor<2>>) -> Tensor<3> {
+    /// `e_act [B, hidden]`, `latent [B, C_z · x · y]` (for a head that reads it).
+    pub fn forward(&self, e_act: Tensor<2>, latent: Option<Tensor<2>>) -> Tensor<3> {
         let b = e_act.dims()[0];
         let last = self.layers.len() - 1;
-        let mut x = match spatial_input {
-            Some(s) => Tensor::cat(vec![e_act, s], 1),
+        let mut x = match latent {
+            Some(z) => Tensor::cat(vec![e_act, z], 1),
             None => e_act,
         };
         for (i, layer) in self.layers.iter().enumerate() {
