@@ -25,6 +25,7 @@ use burn::optim::{AdamWConfig, GradientsParams};
 use burn::prelude::*;
 use data::dataset::{Dataset, TaskKind};
 use data::rng::Rng;
+use train::span::mirror::check_mirrorable;
 
 const POOL: usize = 4;
 const STEPS: usize = 2000;
@@ -94,12 +95,14 @@ fn main() -> Result<()> {
     let dataset = Dataset::open(&root)?;
     let grid = dataset.manifest().grid;
     let ny = grid.shape_zxy()[2];
+    // Only the footprint and the goal are mirrored here, so the cameras do not matter.
+    if let Some(why) = check_mirrorable(&[], &grid) {
+        bail!("{}: the mirror needs a grid symmetric in y: {why}", root.display());
+    }
     ensure!(
-        (grid.y.min + grid.y.max).abs() < 1e-9 && ny % POOL == 0,
-        "{}: the mirror needs a grid symmetric in y in whole {POOL}-cell blocks, got y in [{}, {}] over {ny} cells",
-        root.display(),
-        grid.y.min,
-        grid.y.max
+        ny % POOL == 0,
+        "{}: the mirror needs the grid's {ny} y cells to pool in whole {POOL}-cell blocks",
+        root.display()
     );
     let fy = ny / POOL;
     let (mut train, mut held_out) = (Rows::default(), Rows::default());

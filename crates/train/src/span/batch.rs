@@ -67,7 +67,7 @@ impl Inputs<'_> {
         let encoded = model.encode_frames(&visuals.iter().collect::<Vec<_>>())?;
         let mut inputs = Vec::with_capacity(drawn.len());
         let mut trajectory_values = Vec::new();
-        let (mut rows, mut samples, mut mirrored) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut rows, mut samples) = (Vec::new(), Vec::new());
         for (r, (d, tokens)) in drawn.iter().zip(encoded).enumerate() {
             let episode = &self.corpus.episodes[d.row.episode];
             let steps: Vec<usize> = d.history.iter().copied().chain([d.row.step]).collect();
@@ -99,7 +99,6 @@ impl Inputs<'_> {
             if let Some(sample) = self.corpus.occupancy(d.row, self.no_occupancy) {
                 rows.push(r);
                 samples.push(sample);
-                mirrored.push(d.mirrored);
             }
         }
         let m = model.config.waypoints;
@@ -110,8 +109,10 @@ impl Inputs<'_> {
             let [z, x, y] = self.dataset.manifest().grid.shape_zxy();
             let mut dense = vec![0.0f32; samples.len() * z * x * y];
             self.dataset.occupancy_dense_batch(&samples, &mut dense)?;
-            for (grid, _) in dense.chunks_exact_mut(z * x * y).zip(&mirrored).filter(|(_, m)| **m) {
-                mirror_dense_y(grid, y);
+            for (grid, &r) in dense.chunks_exact_mut(z * x * y).zip(&rows) {
+                if drawn[r].mirrored {
+                    mirror_dense_y(grid, y);
+                }
             }
             let grids = Tensor::from_data(TensorData::new(dense, [samples.len(), z, x, y]), device);
             Some(Occupancy { grids, rows })

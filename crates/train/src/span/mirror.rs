@@ -70,12 +70,12 @@ pub fn mirror_dense_y(dense: &mut [f32], ny: usize) {
     }
 }
 
-/// A point `[x, y]` or waypoint `[x, y, θ]` of the robot frame in the mirror: the lateral
-/// components negated.
+/// A point `[x, y]` of the robot frame in the mirror: `y` negated.
 pub fn mirror_point([x, y]: [f64; 2]) -> [f64; 2] {
     [x, -y]
 }
 
+/// A waypoint `[x, y, θ]` of the robot frame in the mirror: `y` and `θ` negated.
 pub fn mirror_waypoint([x, y, theta]: [f32; 3]) -> [f32; 3] {
     [x, -y, -theta]
 }
