@@ -86,6 +86,10 @@ enum Command {
         /// The first N episodes of the split (all when absent).
         #[arg(long)]
         episodes: Option<usize>,
+        /// A plan or label whose last waypoint lies within this many metres of the robot is a
+        /// stop (the closed loop's `stop_distance`).
+        #[arg(long, default_value_t = ClosedLoopConfig::default().stop_distance)]
+        stop_distance: f64,
         /// Writes the report (`{"split", "episodes", "all", "by_task"}`).
         #[arg(long)]
         out: PathBuf,
@@ -174,7 +178,7 @@ fn run(cli: Cli) -> Result<()> {
             print!("{}", table(&report));
             Ok(())
         }
-        Command::OpenLoop { bundle, dataset, split, episodes, out, backend } => {
+        Command::OpenLoop { bundle, dataset, split, episodes, stop_distance, out, backend } => {
             let device = backend.device()?;
             let loaded =
                 load_bundle(&bundle, &device).with_context(|| format!("bundle {}", bundle.display()))?;
@@ -190,7 +194,7 @@ fn run(cli: Cli) -> Result<()> {
                 ProgressStyle::with_template("{bar:30} {pos}/{len} episodes [{elapsed} < {eta}]")
                     .expect("a valid template"),
             );
-            let report = open_loop::score(&split, &records, |episode| {
+            let report = open_loop::score(&split, &records, stop_distance, |episode| {
                 let plans = open_loop::plan_recorded(&loaded, &data, episode);
                 bar.inc(1);
                 plans

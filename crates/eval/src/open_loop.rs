@@ -4,7 +4,10 @@
 //! over `(x, y, θ)` (metres, radians), averaged over the waypoints. Next to it stands the score
 //! of the split's mean label trajectory, which is what a policy that ignores its inputs can at
 //! best achieve: a model whose plans do not depend on what it sees scores no better than that.
-//! Scores are means over steps, for the whole split and per task.
+//! Scores are means over steps, for the whole split and per task. Beside them stand the stop
+//! decisions: the closed loop's stop rule ([`plan_stops`]) applied to each plan and its label, so
+//! that a policy that never stops where the labels do (it hovers at the goal) or stops where they
+//! do not (at the first plan of an instruction it cannot read) shows it here.
 
 use std::collections::BTreeMap;
 
@@ -13,6 +16,7 @@ use data::dataset::{Dataset, EpisodeRecord};
 use model::span_nav::{Bundle, PlannerSession, nav_prefix, step_suffix};
 use serde::Serialize;
 
+use crate::closed_loop::config::plan_stops;
 use crate::closed_loop::policy::episode_seed;
 
 /// A plan or a label: `(x, y, θ)` per waypoint in the robot frame.
@@ -44,21 +48,47 @@ pub fn mean_trajectory(trajectories: &[&Waypoints]) -> Waypoints {
         .collect()
 }
 
-/// Mean `L_act` over a set of steps: the planner's and the split's mean trajectory's.
+/// Whether a plan or label stops under the closed loop's rule (its last waypoint within
+/// `stop_distance` metres of the robot).
+fn stops(waypoints: &[[f64; 3]], stop_distance: f64) -> bool {
+    plan_stops(waypoints.last().map(|w| [w[0], w[1]]), stop_distance)
+}
+
+/// Mean `L_act` over a set of steps, the planner's and the split's mean trajectory's, and the
+/// planner's stop decisions against the labels'.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct OpenLoopScore {
     pub steps: usize,
     pub l_act: f64,
     pub l_act_mean_trajectory: f64,
+    /// Steps whose label is a stop.
+    pub stop_labels: usize,
+    /// ... at which the plan stops too.
+    pub stops_at_stop_labels: usize,
+    /// Steps whose label is not a stop but whose plan is.
+    pub stops_elsewhere: usize,
 }
 
 impl OpenLoopScore {
-    fn add(&mut self, planned: f64, mean: f64) {
+    fn add(&mut self, planned: f64, mean: f64, label_stops: bool, plan_stops: bool) {
         // Running means, so that the fields are means at every point.
         self.steps += 1;
         let n = self.steps as f64;
         self.l_act += (planned - self.l_act) / n;
         self.l_act_mean_trajectory += (mean - self.l_act_mean_trajectory) / n;
+        self.stop_labels += usize::from(label_stops);
+        self.stops_at_stop_labels += usize::from(label_stops && plan_stops);
+        self.stops_elsewhere += usize::from(!label_stops && plan_stops);
+    }
+
+    /// The fraction of stop labels at which the plan stops too (NaN without stop labels).
+    pub fn stop_recall(&self) -> f64 {
+        self.stops_at_stop_labels as f64 / self.stop_labels as f64
+    }
+
+    /// The fraction of other steps at which the plan stops (NaN when every label stops).
+    pub fn false_stop_rate(&self) -> f64 {
+        self.stops_elsewhere as f64 / (self.steps - self.stop_labels) as f64
     }
 }
 
@@ -72,10 +102,12 @@ pub struct OpenLoopReport {
 }
 
 /// Scores `plan_episode` (one plan per recorded step of the episode it is given) on `episodes`,
-/// the records of split `split`.
+/// the records of split `split`; a plan or label stops when its last waypoint lies within
+/// `stop_distance` metres of the robot.
 pub fn score(
     split: &str,
     episodes: &[EpisodeRecord],
+    stop_distance: f64,
     mut plan_episode: impl FnMut(&EpisodeRecord) -> Result<Vec<Waypoints>>,
 ) -> Result<OpenLoopReport> {
     if episodes.is_empty() {
@@ -100,8 +132,9 @@ pub fn score(
                 );
             }
             let (planned, baseline) = (act_loss(plan, label), act_loss(&mean, label));
-            all.add(planned, baseline);
-            task.add(planned, baseline);
+            let (label_stops, plan_stops) = (stops(label, stop_distance), stops(plan, stop_distance));
+            all.add(planned, baseline, label_stops, plan_stops);
+            task.add(planned, baseline, label_stops, plan_stops);
         }
     }
     Ok(OpenLoopReport { split: split.to_owned(), episodes: episodes.len(), all, by_task })
@@ -127,11 +160,27 @@ pub fn plan_recorded(bundle: &Bundle, dataset: &Dataset, episode: &EpisodeRecord
 /// The table `eval open-loop` prints: one row per task and one for the split.
 pub fn table(report: &OpenLoopReport) -> String {
     let mut out = format!(
-        "open loop: split {}, {} episodes\n{:<10} {:>6} {:>8} {:>14}\n",
-        report.split, report.episodes, "task", "steps", "L_act", "mean-traj L_act"
+        "open loop: split {}, {} episodes\n{:<10} {:>6} {:>8} {:>14} {:>11} {:>11} {:>11}\n",
+        report.split,
+        report.episodes,
+        "task",
+        "steps",
+        "L_act",
+        "mean-traj L_act",
+        "stop labels",
+        "stop recall",
+        "false stops"
     );
     for (task, s) in report.by_task.iter().chain([(&"all".to_owned(), &report.all)]) {
-        out += &format!("{task:<10} {:>6} {:>8.4} {:>14.4}\n", s.steps, s.l_act, s.l_act_mean_trajectory);
+        out += &format!(
+            "{task:<10} {:>6} {:>8.4} {:>14.4} {:>11} {:>11.3} {:>11.3}\n",
+            s.steps,
+            s.l_act,
+            s.l_act_mean_trajectory,
+            s.stop_labels,
+            s.stop_recall(),
+            s.false_stop_rate()
+        );
     }
     out
 }

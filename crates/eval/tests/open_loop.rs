@@ -1,6 +1,7 @@
 //! The open-loop check on a generated micro dataset: the labels score zero and the mean
-//! trajectory scores its own baseline (checked by brute force), malformed plans are refused
-//! with the episode named, and a bundle's plans are scored deterministically.
+//! trajectory scores its own baseline (checked by brute force), stop decisions are counted as
+//! the closed loop makes them, malformed plans are refused with the episode named, and a
+//! bundle's plans are scored deterministically.
 
 mod common;
 
@@ -22,6 +23,9 @@ fn micro(dir: &Path) -> (DataConfig, Dataset, Vec<EpisodeRecord>) {
     (config, dataset, val)
 }
 
+/// The closed loop's default stop distance, metres.
+const STOP: f64 = 0.25;
+
 fn sum_over_tasks(report: &OpenLoopReport) -> usize {
     report.by_task.values().map(|s| s.steps).sum()
 }
@@ -31,7 +35,7 @@ fn labels_score_zero_and_the_mean_trajectory_scores_the_baseline() {
     let tmp = tempfile::tempdir().unwrap();
     let (_, _, val) = micro(&tmp.path().join("micro"));
     let steps: usize = val.iter().map(|e| e.steps.len()).sum();
-    let perfect = score("val", &val, |e| Ok(labels(e))).unwrap();
+    let perfect = score("val", &val, STOP, |e| Ok(labels(e))).unwrap();
     assert_eq!((perfect.episodes, perfect.all.steps, sum_over_tasks(&perfect)), (val.len(), steps, steps));
     assert_eq!(perfect.all.l_act, 0.0);
 
@@ -56,7 +60,7 @@ fn labels_score_zero_and_the_mean_trajectory_scores_the_baseline() {
     }
     assert!(baseline > 0.0);
     assert!((perfect.all.l_act_mean_trajectory - baseline).abs() < 1e-9);
-    let constant = score("val", &val, |e| Ok(vec![mean.clone(); e.steps.len()])).unwrap();
+    let constant = score("val", &val, STOP, |e| Ok(vec![mean.clone(); e.steps.len()])).unwrap();
     assert!((constant.all.l_act - baseline).abs() < 1e-9);
     for task in constant.by_task.values() {
         assert!((task.l_act - task.l_act_mean_trajectory).abs() < 1e-9);
@@ -64,15 +68,47 @@ fn labels_score_zero_and_the_mean_trajectory_scores_the_baseline() {
 }
 
 #[test]
+fn stop_decisions_are_counted_against_the_labels() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (_, _, val) = micro(&tmp.path().join("micro"));
+    // Brute force: a label stops when its last waypoint lies within STOP of the robot.
+    let all: Vec<Waypoints> = val.iter().flat_map(labels).collect();
+    let stop_labels = all.iter().filter(|l| l.last().unwrap()[0].hypot(l.last().unwrap()[1]) < STOP).count();
+    assert!(stop_labels >= val.len(), "every episode ends with a stop label");
+    assert!(stop_labels < all.len());
+
+    let perfect = score("val", &val, STOP, |e| Ok(labels(e))).unwrap();
+    assert_eq!(
+        (perfect.all.stop_labels, perfect.all.stops_at_stop_labels, perfect.all.stops_elsewhere),
+        (stop_labels, stop_labels, 0)
+    );
+    assert_eq!((perfect.all.stop_recall(), perfect.all.false_stop_rate()), (1.0, 0.0));
+    let per_task: usize = perfect.by_task.values().map(|s| s.stop_labels).sum();
+    assert_eq!(per_task, stop_labels);
+
+    // Standing still stops everywhere; a plan 1 m ahead never does.
+    let m = all[0].len();
+    let still = score("val", &val, STOP, |e| Ok(vec![vec![[0.0; 3]; m]; e.steps.len()])).unwrap();
+    assert_eq!(
+        (still.all.stops_at_stop_labels, still.all.stops_elsewhere),
+        (stop_labels, all.len() - stop_labels)
+    );
+    assert_eq!(still.all.false_stop_rate(), 1.0);
+    let ahead = score("val", &val, STOP, |e| Ok(vec![vec![[1.0, 0.0, 0.0]; m]; e.steps.len()])).unwrap();
+    assert_eq!((ahead.all.stops_at_stop_labels, ahead.all.stops_elsewhere), (0, 0));
+    assert_eq!(ahead.all.stop_recall(), 0.0);
+}
+
+#[test]
 fn malformed_plans_are_refused_with_the_episode_named() {
     let tmp = tempfile::tempdir().unwrap();
     let (_, _, val) = micro(&tmp.path().join("micro"));
-    let e = score("val", &val, |e| Ok(labels(e)[1..].to_vec())).unwrap_err().to_string();
+    let e = score("val", &val, STOP, |e| Ok(labels(e)[1..].to_vec())).unwrap_err().to_string();
     assert!(e.contains(&val[0].episode_id) && e.contains("plans for"), "{e}");
     let short = |e: &EpisodeRecord| Ok(labels(e).into_iter().map(|l| l[1..].to_vec()).collect());
-    let e = score("val", &val, short).unwrap_err().to_string();
+    let e = score("val", &val, STOP, short).unwrap_err().to_string();
     assert!(e.contains(&format!("{} step 0", val[0].episode_id)), "{e}");
-    assert!(score("test", &[], |e| Ok(labels(e))).is_err());
+    assert!(score("test", &[], STOP, |e| Ok(labels(e))).is_err());
 }
 
 #[test]
@@ -81,7 +117,7 @@ fn a_bundle_is_scored_deterministically() {
     let (config, dataset, val) = micro(&tmp.path().join("micro"));
     let device = burn::prelude::Device::flex();
     let bundle = common::random_bundle(&common::root(), config.grid, tmp.path(), &device);
-    let run = || score("val", &val[..1], |e| plan_recorded(&bundle, &dataset, e)).unwrap();
+    let run = || score("val", &val[..1], STOP, |e| plan_recorded(&bundle, &dataset, e)).unwrap();
     let (a, b) = (run(), run());
     assert_eq!(a, b, "the same plans twice");
     assert_eq!(a.all.steps, val[0].steps.len());

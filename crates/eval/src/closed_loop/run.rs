@@ -19,7 +19,7 @@ use data::occupancy::OccupancyGrid;
 use data::world::crop_occupancy;
 use serde::{Deserialize, Serialize};
 
-use super::config::ClosedLoopConfig;
+use super::config::{ClosedLoopConfig, plan_stops};
 use super::episodes::{EvalEpisode, EvalScene};
 use super::picture::{episode_picture, occupancy_pair};
 use super::policy::{Observation, Policy};
@@ -168,8 +168,7 @@ fn run_episode(
         if let Some(i) = planned.trajectory.first_non_finite() {
             bail!("episode {}, plan {plans}: waypoint {i} is not finite", episode.episode_id);
         }
-        let reach = planned.trajectory.waypoints.last().map_or(0.0, |w| w.x.hypot(w.y));
-        if reach < config.stop_distance {
+        if plan_stops(planned.trajectory.waypoints.last().map(|w| [w.x, w.y]), config.stop_distance) {
             stopped = true;
             break;
         }
