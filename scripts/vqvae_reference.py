@@ -3,6 +3,7 @@
 
   python3 scripts/vqvae_reference.py fixtures   # writes tests/fixtures/vqvae-losses.json
   python3 scripts/vqvae_reference.py bench      # ms per training step, batch 8, default config
+  python3 scripts/vqvae_reference.py conv-bench # ms per 3x3 convolution, forward and backward
 
 `fixtures`: BCE with logits (torch's own) and the binary Lovasz hinge (the reference algorithm of
 bermanmaxim/LovaszSoftmax, `lovasz_losses.py`, restated below) on seeded random inputs, in
@@ -12,6 +13,9 @@ float64, with their gradients by autograd. The Rust tests read the JSON; they ne
 GroupNorm + SiLU and a stride-2 conv, mid block, norm + SiLU + conv to the latent; vector
 quantizer with straight-through; the mirrored decoder with nearest upsampling) trained one AdamW
 step at a time on random occupancy, median over steps. Needs `pip install torch` (CPU).
+
+`conv-bench`: forward and backward of the single 3x3 convolutions that `cargo bench -p occ-vqvae
+--bench conv` times (the same shapes, the loss sum(y^2)), median over runs.
 """
 import argparse
 import json
@@ -202,6 +206,30 @@ def bench(args):
                       "min_ms_per_step": 1000 * min(times), "steps": args.steps}))
 
 
+# (batch, C_in, C_out, (H, W), stride), as in crates/occ-vqvae/benches/conv.rs.
+CONV_CASES = [(8, 32, 32, (120, 80), 1), (8, 16, 32, (120, 80), 1), (8, 64, 64, (60, 40), 1),
+              (8, 32, 32, (120, 80), 2), (4, 16, 16, (60, 40), 1)]
+
+
+def conv_bench(args):
+    torch.manual_seed(0)
+    torch.set_num_threads(args.threads or torch.get_num_threads())
+    for batch, c_in, c_out, (h, w), stride in CONV_CASES:
+        conv = nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1)
+        x = torch.randn(batch, c_in, h, w, requires_grad=True)
+        times = []
+        for i in range(args.warmup + args.steps):
+            start = time.perf_counter()
+            conv.zero_grad()
+            x.grad = None
+            conv(x).pow(2).sum().backward()
+            if i >= args.warmup:
+                times.append(time.perf_counter() - start)
+        print(json.dumps({"framework": "pytorch", "threads": torch.get_num_threads(),
+                          "case": f"b{batch}_{c_in}to{c_out}_{h}x{w}_s{stride}",
+                          "median_ms": 1000 * statistics.median(times)}))
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -211,5 +239,14 @@ if __name__ == "__main__":
     b.add_argument("--steps", type=int, default=10)
     b.add_argument("--warmup", type=int, default=2)
     b.add_argument("--threads", type=int, default=0)
+    c = sub.add_parser("conv-bench")
+    c.add_argument("--steps", type=int, default=10)
+    c.add_argument("--warmup", type=int, default=2)
+    c.add_argument("--threads", type=int, default=0)
     args = parser.parse_args()
-    fixtures() if args.command == "fixtures" else bench(args)
+    if args.command == "fixtures":
+        fixtures()
+    elif args.command == "bench":
+        bench(args)
+    else:
+        conv_bench(args)

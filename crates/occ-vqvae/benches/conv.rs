@@ -1,7 +1,8 @@
-//! Forward and backward of one trained 3×3 convolution on flex at the shapes of a SPAN-Nav batch
-//! (4 rows, 16 → 16 channels at the tiny grid's 60 × 40 and the default 120 × 80): the VQ-VAE's
-//! `Conv` (the batch padded to 5 rows, see `occ_vqvae::conv`) against burn's `conv2d` on the
-//! batch as it is.
+//! Forward and backward of one trained 3×3 convolution on flex: the VQ-VAE's `Conv` (the
+//! project's kernel, `occ_vqvae::conv_kernel`) against burn's `conv2d`, at the default VQ-VAE's
+//! shapes at batch 8 (`[C_in → C_out, H × W, stride]`) and at a SPAN-Nav batch's (4 rows, 16 → 16
+//! at the tiny grid's 60 × 40). `python3 scripts/vqvae_reference.py conv-bench` times the same
+//! convolutions in PyTorch.
 
 use std::hint::black_box;
 
@@ -12,22 +13,33 @@ use burn::tensor::ops::ConvOptions;
 use criterion::{Criterion, criterion_group, criterion_main};
 use occ_vqvae::conv::ConvConfig;
 
+/// `(batch, C_in, C_out, [H, W], stride)`.
+const CASES: [(usize, usize, usize, [usize; 2], usize); 5] = [
+    (8, 32, 32, [120, 80], 1),
+    (8, 16, 32, [120, 80], 1),
+    (8, 64, 64, [60, 40], 1),
+    (8, 32, 32, [120, 80], 2),
+    (4, 16, 16, [60, 40], 1),
+];
+
 fn forward_backward(c: &mut Criterion) {
-    let mut group = c.benchmark_group("conv3x3_batch4_16to16");
+    let mut group = c.benchmark_group("conv3x3");
     group.sample_size(10);
     let device = Device::flex().autodiff();
     device.seed(0);
-    let conv = ConvConfig::new([16, 16], 3).with_padding(1).init(&device);
-    for [h, w] in [[60, 40], [120, 80]] {
-        let x = Tensor::<4>::random([4, 16, h, w], Distribution::Normal(0.0, 1.0), &device).require_grad();
+    for (batch, c_in, c_out, [h, w], s) in CASES {
+        let conv = ConvConfig::new([c_in, c_out], 3).with_stride(s).with_padding(1).init(&device);
+        let x =
+            Tensor::<4>::random([batch, c_in, h, w], Distribution::Normal(0.0, 1.0), &device).require_grad();
         let step = |y: Tensor<4>| {
             let grads = y.powi_scalar(2).sum().backward();
             black_box((conv.weight.grad(&grads), x.grad(&grads)))
         };
-        group.bench_function(format!("conv_{h}x{w}"), |b| b.iter(|| step(conv.forward(x.clone()))));
-        let options = ConvOptions::new([1, 1], [1, 1], [1, 1], 1);
+        let name = format!("b{batch}_{c_in}to{c_out}_{h}x{w}_s{s}");
+        group.bench_function(format!("conv_{name}"), |b| b.iter(|| step(conv.forward(x.clone()))));
+        let options = ConvOptions::new([s, s], [1, 1], [1, 1], 1);
         let bias = conv.bias.as_ref().map(|b| b.val());
-        group.bench_function(format!("burn_conv2d_{h}x{w}"), |b| {
+        group.bench_function(format!("burn_conv2d_{name}"), |b| {
             b.iter(|| step(conv2d(x.clone(), conv.weight.val(), bias.clone(), options.clone())))
         });
     }

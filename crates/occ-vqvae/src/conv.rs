@@ -1,24 +1,15 @@
-//! Square-kernel 2-D convolution whose 1×1 case is a matmul.
+//! Square-kernel 2-D convolution: a matmul for the 1×1 case, [`conv_kernel`](crate::conv_kernel)
+//! on `flex`, burn's `conv2d` elsewhere.
 //!
 //! burn derives a convolution's weight gradient as a second convolution whose kernel is the
-//! whole output gradient (`[C_out, B, H, W]`); on the `flex` CPU backend that costs several
-//! forward passes, and for a 1×1 kernel, where the forward pass is a plain matmul, about ten (the
-//! decoder's 64→32 shortcut at 120×80, batch 8: ~115 ms forward and backward with `Conv2d`,
-//! ~45 ms as a matmul). A 1×1 convolution is written here as `weight [1, C_out, C_in] @ x [B, C_in,
-//! H·W]`, so its forward pass and both gradients are matmuls; larger kernels go to burn's `conv2d`
-//! (an im2col + matmul of them was measured slower on `flex`: the `[B, C·k², H·W]` patch matrix
-//! and its gradient cost more memory traffic than `conv2d`'s slow weight gradient). Parameters
-//! are those of `Conv2d` (`weight [C_out, C_in, k, k]`, `bias [C_out]`), drawn the same way and
-//! under the same names, so saved weights keep their paths.
-//!
-//! **Small batches.** In that weight-gradient convolution the batch plays the input channels;
-//! `flex` sends a convolution with at most 4 input and 16 output channels to a scalar
-//! small-channel kernel (`SMALL_CHANNEL_{IN,OUT}_THRESHOLD` in burn-flex's `ops/conv.rs`), so a
-//! trained `k > 1` convolution of 2–4 rows with at most 16 output channels (the VQ-VAE's
-//! full-resolution convolutions in a SPAN-Nav batch) ran 3–4× slower forward and backward than
-//! the same convolution on 5 rows (b4 16→16 3×3 at 60×40: 86 ms against 28 ms; `cargo bench -p
-//! occ-vqvae --bench conv` compares the two). Such a convolution runs on its input padded with
-//! zero rows to 5: zero rows add nothing to the weight gradient, and their outputs are dropped.
+//! whole output gradient (`[C_out, B, H, W]`) and its input gradient as a transposed
+//! convolution; on the `flex` CPU backend those cost several forward passes each. A 1×1
+//! convolution is written here as `weight [1, C_out, C_in] @ x [B, C_in, H·W]`, so its forward
+//! pass and both gradients are matmuls on every backend; a larger kernel on `flex` (in `f32`) runs
+//! the project's im2col kernel, whose gradients are matmuls too
+//! ([`conv_backend`](crate::conv_backend)); on other backends it goes to burn's `conv2d`.
+//! Parameters are those of `Conv2d` (`weight [C_out, C_in, k, k]`, `bias [C_out]`), drawn the same
+//! way and under the same names, so saved weights keep their paths.
 
 use burn::module::Param;
 use burn::nn::PaddingConfig2d;
@@ -27,9 +18,7 @@ use burn::prelude::*;
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
 
-/// burn-flex's small-channel convolution thresholds (input, output channels); see the module docs.
-const SMALL_CHANNELS_IN: usize = 4;
-const SMALL_CHANNELS_OUT: usize = 16;
+use crate::conv_backend;
 
 /// A `k × k` convolution with stride `s` and zero padding `p` on every side, with a bias.
 #[derive(Config, Debug)]
@@ -75,15 +64,10 @@ impl Conv {
         let bias = self.bias.as_ref().map(|bias| bias.val());
         let [b, c, h, w] = x.dims();
         if k > 1 || s > 1 || p > 0 {
-            let options = ConvOptions::new([s, s], [p, p], [1, 1], 1);
-            let slow_weight_gradient = (2..=SMALL_CHANNELS_IN).contains(&b)
-                && c_out <= SMALL_CHANNELS_OUT
-                && self.weight.val().is_require_grad();
-            if !slow_weight_gradient {
-                return conv2d(x, self.weight.val(), bias, options);
-            }
-            let zeros = Tensor::zeros([SMALL_CHANNELS_IN + 1 - b, c, h, w], &x.device());
-            return conv2d(Tensor::cat(vec![x, zeros], 0), self.weight.val(), bias, options).narrow(0, 0, b);
+            return match bias {
+                Some(bias) => conv_backend::conv2d(x, self.weight.val(), bias, s, p),
+                None => conv2d(x, self.weight.val(), None, ConvOptions::new([s, s], [p, p], [1, 1], 1)),
+            };
         }
         assert_eq!(c, c_in, "the convolution expects {c_in} input channels, got {c}");
         let y = self.weight.val().reshape([1, c_out, c_in]).matmul(x.reshape([b, c, h * w]));

@@ -4,6 +4,8 @@
 //! Occupancy tensors are `[batch, Z, X, Y]` (height slices as channels), 1 = occupied.
 
 pub mod conv;
+pub mod conv_backend;
+pub mod conv_kernel;
 pub mod loss;
 pub mod model;
 pub mod norm;

@@ -1,5 +1,6 @@
 //! The model's own layers against burn's: `Conv` against `Conv2d` and `Norm` against `GroupNorm`,
-//! forward values and every gradient (input, weight, bias / γ, β), on odd sizes.
+//! forward values and every gradient (input, weight, bias / γ, β), on odd sizes. (Off `flex`,
+//! `Conv` is burn's `conv2d`; CI's wgpu test compares a whole VQ-VAE step on both.)
 
 use burn::module::Param;
 use burn::nn::conv::Conv2d;
@@ -55,14 +56,18 @@ fn assert_same_gradient<const D: usize>(what: &str, param: Tensor<D>, grads: &(G
 #[test]
 fn conv_equals_burn_conv2d_forward_and_gradients() {
     let device = Device::flex().autodiff();
-    // (C_in, C_out, k, stride, padding, H, W) at batch 2: the 1×1 matmul path, conv2d on the
-    // batch padded to 5 rows (≤ 16 output channels) and plain conv2d (17).
+    // (C_in, C_out, k, stride, padding, H, W) at batch 2: the 1×1 matmul path and the project's
+    // kernel (`occ_vqvae::conv_backend`) with and without padding, strided, a 5×5 kernel, and
+    // more output rows than one of its tiles holds.
     let cases = [
         (5, 3, 1, 1, 0, 7, 5),
         (6, 4, 1, 1, 0, 1, 9),
         (3, 5, 3, 1, 1, 7, 5),
         (4, 6, 3, 2, 1, 7, 5),
         (3, 17, 3, 1, 1, 6, 4),
+        (2, 3, 3, 1, 0, 6, 5),
+        (3, 4, 5, 2, 2, 9, 8),
+        (16, 8, 3, 1, 1, 40, 30),
     ];
     for (i, (c_in, c_out, k, s, p, h, w)) in cases.into_iter().enumerate() {
         let what = format!("case {i} ({c_in}→{c_out}, {k}×{k}, stride {s}, pad {p}, {h}×{w})");
@@ -83,6 +88,22 @@ fn conv_equals_burn_conv2d_forward_and_gradients() {
             compare_forward_and_input_gradient(&what, x, |x| ours.forward(x), |x| reference.forward(x));
         assert_same_gradient(&format!("{what}: ∂weight"), ours.weight.val(), &grads);
         assert_same_gradient(&format!("{what}: ∂bias"), ours.bias.as_ref().unwrap().val(), &grads);
+
+        // An input that is data (no gradient of its own), and the inference device.
+        let x = Tensor::<4>::random([2, c_in, h, w], Distribution::Uniform(-1.0, 1.0), &device);
+        let r = Tensor::random(ours.forward(x.clone()).dims(), Distribution::Uniform(-1.0, 1.0), &device);
+        let grads = (
+            weighted_sum(ours.forward(x.clone()), &r).backward(),
+            weighted_sum(reference.forward(x.clone()), &r).backward(),
+        );
+        assert_same_gradient(&format!("{what}, data input: ∂weight"), ours.weight.val(), &grads);
+        let inference = (ours.valid(), reference.valid(), x.inner());
+        assert_close(
+            &format!("{what}: inference"),
+            inference.0.forward(inference.2.clone()),
+            inference.1.forward(inference.2),
+            1e-5,
+        );
     }
 }
 

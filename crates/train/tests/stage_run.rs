@@ -207,6 +207,7 @@ fn resuming_reproduces_the_uninterrupted_run() {
 
 #[test]
 fn bad_input_stops_before_any_step() {
+    let _guard = serial();
     let tmp = tempfile::tempdir().unwrap();
     let config = write_config(tmp.path(), 4, "[span_nav.projector_]\nwidth = 3\n");
     let out = tmp.path().join("bad");
@@ -322,6 +323,7 @@ fn a_mirrored_row_is_the_row_in_the_mirror() {
     use train::span::mirror::mirror_words;
     use train::span::samples::{Corpus, batch_rng};
 
+    let _guard = serial();
     let tmp = tempfile::tempdir().unwrap();
     let dataset = Dataset::open(&micro_dataset()).unwrap();
     let corpus = Corpus::load(&dataset, "train", true, &[]).unwrap();
