@@ -88,7 +88,7 @@ enum Command {
         episodes: Option<usize>,
         /// A plan or label whose last waypoint lies within this many metres of the robot is a
         /// stop (the closed loop's `stop_distance`).
-        #[arg(long, default_value_t = ClosedLoopConfig::default().stop_distance)]
+        #[arg(long, default_value_t = ClosedLoopConfig::DEFAULT_STOP_DISTANCE)]
         stop_distance: f64,
         /// Writes the report (`{"split", "episodes", "all", "by_task"}`).
         #[arg(long)]
@@ -179,6 +179,9 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::OpenLoop { bundle, dataset, split, episodes, stop_distance, out, backend } => {
+            if !(stop_distance.is_finite() && stop_distance > 0.0) {
+                bail!("--stop-distance: expected a positive number of metres, got {stop_distance}");
+            }
             let device = backend.device()?;
             let loaded =
                 load_bundle(&bundle, &device).with_context(|| format!("bundle {}", bundle.display()))?;

@@ -160,7 +160,7 @@ pub fn plan_recorded(bundle: &Bundle, dataset: &Dataset, episode: &EpisodeRecord
 /// The table `eval open-loop` prints: one row per task and one for the split.
 pub fn table(report: &OpenLoopReport) -> String {
     let mut out = format!(
-        "open loop: split {}, {} episodes\n{:<10} {:>6} {:>8} {:>14} {:>11} {:>11} {:>11}\n",
+        "open loop: split {}, {} episodes\n{:<10} {:>6} {:>8} {:>15} {:>11} {:>11} {:>11}\n",
         report.split,
         report.episodes,
         "task",
@@ -173,7 +173,7 @@ pub fn table(report: &OpenLoopReport) -> String {
     );
     for (task, s) in report.by_task.iter().chain([(&"all".to_owned(), &report.all)]) {
         out += &format!(
-            "{task:<10} {:>6} {:>8.4} {:>14.4} {:>11} {:>11.3} {:>11.3}\n",
+            "{task:<10} {:>6} {:>8.4} {:>15.4} {:>11} {:>11.3} {:>11.3}\n",
             s.steps,
             s.l_act,
             s.l_act_mean_trajectory,

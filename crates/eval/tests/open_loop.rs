@@ -9,6 +9,7 @@ use std::path::Path;
 
 use data::dataset::{Dataset, EpisodeRecord};
 use data::generate::{DataConfig, generate};
+use eval::closed_loop::ClosedLoopConfig;
 use eval::open_loop::{OpenLoopReport, Waypoints, labels, plan_recorded, score};
 
 /// The micro world with 3 scenes of 2 episodes (one validation scene), generated into `dir`.
@@ -24,7 +25,7 @@ fn micro(dir: &Path) -> (DataConfig, Dataset, Vec<EpisodeRecord>) {
 }
 
 /// The closed loop's default stop distance, metres.
-const STOP: f64 = 0.25;
+const STOP: f64 = ClosedLoopConfig::DEFAULT_STOP_DISTANCE;
 
 fn sum_over_tasks(report: &OpenLoopReport) -> usize {
     report.by_task.values().map(|s| s.steps).sum()

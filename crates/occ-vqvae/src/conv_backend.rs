@@ -33,6 +33,10 @@ pub trait KernelConv: Backend {
 
 /// The geometry and batch size of a convolution of `x` by `weight`.
 fn geometry(x: &[usize], weight: &[usize], stride: usize, padding: usize) -> (ConvGeometry, usize) {
+    assert!(
+        x.len() == 4 && weight.len() == 4 && weight[1] == x[1] && weight[2] == weight[3],
+        "a square kernel [C_out, C_in, k, k] over x [B, C_in, H, W]: got weight {weight:?}, x {x:?}"
+    );
     let geometry = ConvGeometry {
         channels_in: x[1],
         channels_out: weight[0],
@@ -44,7 +48,8 @@ fn geometry(x: &[usize], weight: &[usize], stride: usize, padding: usize) -> (Co
     (geometry, x[0])
 }
 
-/// A contiguous `f32` copy-free view of `tensor` (copied only when it is strided).
+/// `tensor` as a contiguous `f32` tensor, copied only when it is not one already (the callers
+/// only pass `f32` tensors).
 fn contiguous(tensor: FlexTensor) -> FlexTensor {
     if tensor.as_slice::<f32>().is_some() { tensor } else { tensor.to_contiguous() }
 }
@@ -138,7 +143,7 @@ impl<C: CheckpointStrategy> KernelConv for Autodiff<Flex, C> {
 /// `f32` it runs [`conv_kernel`] (and its backward pass); elsewhere burn's `conv2d`.
 pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, stride: usize, padding: usize) -> Tensor<4> {
     let on_flex =
-        x.device().inner() == Device::flex() && x.dtype() == DType::F32 && weight.dtype() == DType::F32;
+        x.device().inner() == Device::flex() && [x.dtype(), weight.dtype(), bias.dtype()] == [DType::F32; 3];
     if !on_flex {
         let options = ConvOptions::new([stride, stride], [padding, padding], [1, 1], 1);
         return module::conv2d(x, weight, Some(bias), options);

@@ -13,7 +13,8 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-/// The patch matrix of one tile holds at most this many bytes (it is rebuilt for each tile).
+/// The patch matrix of one tile holds at most this many bytes (it is rebuilt for each tile),
+/// unless a single output row needs more: a tile holds at least one.
 const TILE_BYTES: usize = 1024 * 1024;
 
 /// The shape of one convolution: square kernel `k`, stride `s` and zero padding `p` on every side.
@@ -143,6 +144,10 @@ impl ConvGeometry {
     }
 
     fn check(&self, batch: usize, x: &[f32], weight: &[f32]) {
+        assert!(
+            self.channels_in > 0 && self.channels_out > 0 && self.input_len() > 0 && self.output().is_some(),
+            "a convolution with channels, an input and an output: {self:?}"
+        );
         assert_eq!(x.len(), batch * self.input_len(), "x is [B, C_in, H, W]");
         assert_eq!(weight.len(), self.channels_out * self.patch_len(), "weight is [C_out, C_in, k, k]");
     }
@@ -192,31 +197,49 @@ fn matmul(
     }
 }
 
-/// The convolution of `batch` rows: `out = conv(x, weight) + bias`.
+/// The convolution of `batch` rows: `out = conv(x, weight) + bias`. Tiles of every row run in
+/// parallel, so that a single row (inference) uses every thread too.
 pub fn forward(geometry: &ConvGeometry, batch: usize, x: &[f32], weight: &[f32], bias: &[f32]) -> Vec<f32> {
     geometry.check(batch, x, weight);
     assert_eq!(bias.len(), geometry.channels_out, "bias is [C_out]");
     let g = geometry;
-    let ([ho, wo], patch_len) = (g.output_dims(), g.patch_len());
+    let ([ho, wo], patch_len, c_out) = (g.output_dims(), g.patch_len(), g.channels_out);
+    let tiles: Vec<(usize, usize)> = g.tiles().collect();
+    let work: Vec<(usize, (usize, usize))> =
+        (0..batch).flat_map(|row| tiles.iter().map(move |&rows| (row, rows))).collect();
+    // Each tile's output `[C_out, rows · W_out]`, in `work`'s order.
+    let blocks: Vec<Vec<f32>> = work
+        .par_iter()
+        .map_init(
+            || vec![0.0f32; patch_len * g.tile_rows() * wo],
+            |patches, &(row, rows)| {
+                let tile = (rows.1 - rows.0) * wo;
+                g.im2col(&x[row * g.input_len()..][..g.input_len()], rows, &mut patches[..patch_len * tile]);
+                let mut block = vec![0.0f32; c_out * tile];
+                matmul(
+                    [c_out, tile, patch_len],
+                    &mut block,
+                    tile,
+                    false,
+                    weight,
+                    [patch_len, 1],
+                    patches,
+                    [tile, 1],
+                );
+                for (channel, run) in block.chunks_mut(tile).enumerate() {
+                    run.iter_mut().for_each(|v| *v += bias[channel]);
+                }
+                block
+            },
+        )
+        .collect();
     let mut out = vec![0.0f32; batch * g.output_len()];
-    out.par_chunks_mut(g.output_len()).zip(x.par_chunks(g.input_len())).for_each(|(out, x)| {
-        let mut patches = vec![0.0f32; patch_len * g.tile_rows() * wo];
-        for rows in g.tiles() {
+    out.par_chunks_mut(g.output_len()).zip(blocks.par_chunks(tiles.len())).for_each(|(out, blocks)| {
+        for (&rows, block) in tiles.iter().zip(blocks) {
             let tile = (rows.1 - rows.0) * wo;
-            g.im2col(x, rows, &mut patches[..patch_len * tile]);
-            matmul(
-                [g.channels_out, tile, patch_len],
-                &mut out[rows.0 * wo..],
-                ho * wo,
-                false,
-                weight,
-                [patch_len, 1],
-                &patches,
-                [tile, 1],
-            );
-        }
-        for (channel, plane) in out.chunks_mut(ho * wo).enumerate() {
-            plane.iter_mut().for_each(|v| *v += bias[channel]);
+            for (channel, run) in block.chunks(tile).enumerate() {
+                out[channel * ho * wo + rows.0 * wo..][..tile].copy_from_slice(run);
+            }
         }
     });
     out
@@ -351,6 +374,9 @@ mod tests {
             g(4, 2, [9, 4], 5, 2, 2),
             // Kernel columns that read no input column at all.
             g(2, 2, [4, 1], 7, 1, 3),
+            // A stride longer than the kernel, and strided without padding.
+            g(2, 3, [7, 9], 1, 2, 0),
+            g(3, 2, [8, 7], 3, 2, 0),
             // Enough output rows for several tiles.
             g(8, 3, [40, 30], 3, 1, 1),
         ]

@@ -55,13 +55,18 @@ pub struct ClosedLoopConfig {
     pub success_distance: SuccessDistance,
 }
 
+impl ClosedLoopConfig {
+    /// The default `stop_distance`: the data's default waypoint spacing, metres.
+    pub const DEFAULT_STOP_DISTANCE: f64 = 0.25;
+}
+
 impl Default for ClosedLoopConfig {
     fn default() -> Self {
         Self {
             data: PathBuf::from("configs/data/tiny.toml"),
             step_limit_factor: 3.0,
             min_step_limit: 20,
-            stop_distance: 0.25,
+            stop_distance: Self::DEFAULT_STOP_DISTANCE,
             lookahead: 0.4,
             personal_space: 0.3,
             success_distance: SuccessDistance::default(),
