@@ -1,6 +1,6 @@
 //! A CPU kernel for 2-D convolution in `f32`, forward and backward: im2col over a few output
 //! rows at a time (so that the patch matrix stays in cache) and one matrix product per tile,
-//! batch rows in parallel. `flex` derives a convolution's gradients as further convolutions (the
+//! tiles in parallel in the forward pass and batch rows in the backward pass. `flex` derives a convolution's gradients as further convolutions (the
 //! input gradient as a transposed convolution, the weight gradient as a convolution whose kernel
 //! is the output gradient), which made the VQ-VAE step 2–3× slower than PyTorch's; here both
 //! gradients are matrix products over the same tiles (`cargo bench -p occ-vqvae --bench conv` times
@@ -87,8 +87,8 @@ impl ConvGeometry {
     /// Calls `visit(tile_row, source)` for every row of the patch matrix of output rows `rows`
     /// (`[C_in · k², rows · W_out]`, one `W_out`-long run per patch row and output row):
     /// `tile_row` is where the run starts in the tile, `source` the run's reads of one batch row
-    /// of `x` (`None` when the kernel row lies in the padding): the output columns that read the
-    /// input and the offset in `x` of the first one's input.
+    /// of `x` (`None` when the run reads none, its kernel row or column lying in the padding): the
+    /// output columns that read the input and the offset in `x` of the first one's input.
     fn for_each_run(
         &self,
         rows: (usize, usize),
@@ -105,6 +105,7 @@ impl ConvGeometry {
                         let tile_row = patch_row * tile_len + (oy - rows.0) * wo;
                         let source = self
                             .input_row(oy, ky)
+                            .filter(|_| !columns.is_empty())
                             .map(|iy| (columns.clone(), (c * h + iy) * w + first_input));
                         visit(tile_row, source);
                     }
@@ -121,9 +122,6 @@ impl ConvGeometry {
             let Some((columns, from)) = source else { return run.fill(0.0) };
             run[..columns.start].fill(0.0);
             run[columns.end..].fill(0.0);
-            if columns.is_empty() {
-                return;
-            }
             let (run, n) = (&mut run[columns.clone()], columns.len());
             match s {
                 1 => run.copy_from_slice(&x[from..from + n]),
@@ -137,7 +135,7 @@ impl ConvGeometry {
     fn col2im(&self, patches: &[f32], rows: (usize, usize), dx: &mut [f32]) {
         let ([_, wo], s) = (self.output_dims(), self.stride);
         self.for_each_run(rows, |tile_row, source| {
-            let Some((columns, to)) = source.filter(|(columns, _)| !columns.is_empty()) else { return };
+            let Some((columns, to)) = source else { return };
             let run = &patches[tile_row..tile_row + wo][columns];
             dx[to..].iter_mut().step_by(s).zip(run).for_each(|(d, v)| *d += v);
         });

@@ -97,13 +97,9 @@ fn conv_equals_burn_conv2d_forward_and_gradients() {
             weighted_sum(reference.forward(x.clone()), &r).backward(),
         );
         assert_same_gradient(&format!("{what}, data input: ∂weight"), ours.weight.val(), &grads);
-        let inference = (ours.valid(), reference.valid(), x.inner());
-        assert_close(
-            &format!("{what}: inference"),
-            inference.0.forward(inference.2.clone()),
-            inference.1.forward(inference.2),
-            1e-5,
-        );
+        let x = x.inner();
+        let (ours, reference) = (ours.valid(), reference.valid());
+        assert_close(&format!("{what}: inference"), ours.forward(x.clone()), reference.forward(x), 1e-5);
     }
 }
 
