@@ -1,10 +1,19 @@
-//! A CPU kernel for 2-D convolution in `f32`, forward and backward: im2col over a few output
-//! rows at a time (so that the patch matrix stays in cache) and one matrix product per tile,
-//! tiles in parallel in the forward pass and batch rows in the backward pass. `flex` derives a convolution's gradients as further convolutions (the
-//! input gradient as a transposed convolution, the weight gradient as a convolution whose kernel
-//! is the output gradient), which made the VQ-VAE step 2–3× slower than PyTorch's; here both
-//! gradients are matrix products over the same tiles (`cargo bench -p occ-vqvae --bench conv` times
-//! it against burn's `conv2d`, `python3 scripts/vqvae_reference.py conv-bench` PyTorch's).
+//! A CPU kernel for 2-D convolution in `f32`, forward and backward, as matrix products that read
+//! the input where it lies (an implicit GEMM). Each batch row is laid out once channels-last on
+//! its zero-padded grid `[H + 2p, W + 2p, C_in]`: there the `k · C_in` values that one kernel row
+//! reads at an output position are contiguous, and the next output position's start lies
+//! `s · C_in` further on, so each kernel row is one matrix product over all the output positions
+//! of a tile, and no patch matrix is built (the im2col kernel this replaced copied every input
+//! value `k²` times and ran its products at two thirds of this layout's speed). The output is
+//! computed over the grid's full width, `W + 2p` positions per output row of which `W_out` are
+//! kept: the rest read padding and the next rows and are dropped, which costs `(W + 2p) / W_out − 1`
+//! more work, 2.5 % at stride 1 on 80 columns and about twice the work at stride 2.
+//!
+//! The input gradient is the same product over the output gradient spread on a grid (every
+//! `s`-th cell, the rest zero) with the kernel flipped; the weight gradient is one product per
+//! kernel row of the output gradient with the input's grid. Tiles of output rows run in parallel
+//! in the forward pass, batch rows in the backward pass (`cargo bench --bench conv` times it
+//! against burn's `conv2d`, `python3 scripts/vqvae_reference.py conv-bench` PyTorch's).
 //!
 //! Layouts are burn's: `x [B, C_in, H, W]`, `weight [C_out, C_in, k, k]`, `bias [C_out]`, output
 //! `[B, C_out, H_out, W_out]`, all contiguous, row-major.
@@ -13,9 +22,9 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-/// The patch matrix of one tile holds at most this many bytes (it is rebuilt for each tile),
-/// unless a single output row needs more: a tile holds at least one.
-const TILE_BYTES: usize = 1024 * 1024;
+/// A forward tile's output rows read at most about this many bytes of the input grid (at least
+/// one row).
+const TILE_BYTES: usize = 256 * 1024;
 
 /// The shape of one convolution: square kernel `k`, stride `s` and zero padding `p` on every side.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -44,9 +53,8 @@ impl ConvGeometry {
         self.output().expect("a convolution geometry with an output")
     }
 
-    /// Rows of the patch matrix: `C_in · k²`.
-    fn patch_len(&self) -> usize {
-        self.channels_in * self.kernel * self.kernel
+    fn weight_len(&self) -> usize {
+        self.channels_out * self.channels_in * self.kernel * self.kernel
     }
 
     fn input_len(&self) -> usize {
@@ -58,87 +66,68 @@ impl ConvGeometry {
         self.channels_out * h * w
     }
 
-    /// Output rows per tile.
-    fn tile_rows(&self) -> usize {
-        let [h, w] = self.output_dims();
-        (TILE_BYTES / (self.patch_len() * w * size_of::<f32>())).clamp(1, h)
+    /// The forward pass: the input on its padded grid `[H + 2p, W + 2p]`.
+    fn forward_product(&self) -> Product {
+        let ([h, w], p) = (self.input, self.padding);
+        Product {
+            grid: [h + 2 * p, w + 2 * p],
+            channels: self.channels_in,
+            kernel: self.kernel,
+            stride: self.stride,
+            outputs: self.channels_out,
+            out_rows: self.output_dims()[0],
+        }
     }
 
-    /// The tiles' output row ranges.
-    fn tiles(&self) -> impl Iterator<Item = (usize, usize)> {
-        let ([h, _], step) = (self.output_dims(), self.tile_rows());
-        (0..h).step_by(step).map(move |start| (start, (start + step).min(h)))
+    /// The input gradient: the output gradient spread on a grid `[H + k − 1, W + k − 1]`,
+    /// correlated with the flipped kernel at stride 1.
+    fn input_gradient_product(&self) -> Product {
+        let ([h, w], k) = (self.input, self.kernel);
+        Product {
+            grid: [h + k - 1, w + k - 1],
+            channels: self.channels_out,
+            kernel: k,
+            stride: 1,
+            outputs: self.channels_in,
+            out_rows: h,
+        }
     }
 
-    /// The output columns whose kernel column `kx` falls inside the input, and the input column
-    /// the first of them reads (consecutive ones read every `stride`-th).
-    fn columns(&self, kx: usize) -> (Range<usize>, usize) {
-        let ([_, wo], w, (s, p)) = (self.output_dims(), self.input[1], (self.stride, self.padding));
-        let first = p.saturating_sub(kx).div_ceil(s).min(wo);
-        let end = (w + p).saturating_sub(kx).div_ceil(s).min(wo);
-        (first..end.max(first), (first * s + kx).saturating_sub(p))
+    /// Index of `[o, i, y, x]` (output channel, input channel, kernel row, kernel column) in
+    /// burn's `[C_out, C_in, k, k]`.
+    fn burn_index(&self, [o, i, y, x]: [usize; 4]) -> usize {
+        ((o * self.channels_in + i) * self.kernel + y) * self.kernel + x
     }
 
-    /// The input row read by output row `oy` at kernel row `ky`, if inside the input.
-    fn input_row(&self, oy: usize, ky: usize) -> Option<usize> {
-        (oy * self.stride + ky).checked_sub(self.padding).filter(|&iy| iy < self.input[0])
+    /// The same in the forward product's `[C_out, k, k, C_in]`.
+    fn forward_index(&self, [o, i, y, x]: [usize; 4]) -> usize {
+        ((o * self.kernel + y) * self.kernel + x) * self.channels_in + i
     }
 
-    /// Calls `visit(tile_row, source)` for every row of the patch matrix of output rows `rows`
-    /// (`[C_in · k², rows · W_out]`, one `W_out`-long run per patch row and output row):
-    /// `tile_row` is where the run starts in the tile, `source` the run's reads of one batch row
-    /// of `x` (`None` when the run reads none, its kernel row or column lying in the padding): the
-    /// output columns that read the input and the offset in `x` of the first one's input.
-    fn for_each_run(
+    /// The same in the input gradient's `[C_in, k, k, C_out]`, the kernel flipped.
+    fn flipped_index(&self, [o, i, y, x]: [usize; 4]) -> usize {
+        let k = self.kernel;
+        ((i * k + (k - 1 - y)) * k + (k - 1 - x)) * self.channels_out + o
+    }
+
+    /// A kernel copied between layouts: `dst[to(j)] = src[from(j)]` for every index `j`.
+    fn relayout(
         &self,
-        rows: (usize, usize),
-        mut visit: impl FnMut(usize, Option<(Range<usize>, usize)>),
-    ) {
-        let ([_, wo], [h, w], k) = (self.output_dims(), self.input, self.kernel);
-        let tile_len = (rows.1 - rows.0) * wo;
-        for c in 0..self.channels_in {
-            for ky in 0..k {
-                for kx in 0..k {
-                    let patch_row = (c * k + ky) * k + kx;
-                    let (columns, first_input) = self.columns(kx);
-                    for oy in rows.0..rows.1 {
-                        let tile_row = patch_row * tile_len + (oy - rows.0) * wo;
-                        let source = self
-                            .input_row(oy, ky)
-                            .filter(|_| !columns.is_empty())
-                            .map(|iy| (columns.clone(), (c * h + iy) * w + first_input));
-                        visit(tile_row, source);
+        src: &[f32],
+        from: impl Fn(&Self, [usize; 4]) -> usize,
+        to: impl Fn(&Self, [usize; 4]) -> usize,
+    ) -> Vec<f32> {
+        let mut dst = vec![0.0f32; self.weight_len()];
+        for o in 0..self.channels_out {
+            for i in 0..self.channels_in {
+                for y in 0..self.kernel {
+                    for x in 0..self.kernel {
+                        dst[to(self, [o, i, y, x])] = src[from(self, [o, i, y, x])];
                     }
                 }
             }
         }
-    }
-
-    /// Fills `patches` (`[C_in · k², rows · W_out]`) from one batch row of `x`.
-    fn im2col(&self, x: &[f32], rows: (usize, usize), patches: &mut [f32]) {
-        let ([_, wo], s) = (self.output_dims(), self.stride);
-        self.for_each_run(rows, |tile_row, source| {
-            let run = &mut patches[tile_row..tile_row + wo];
-            let Some((columns, from)) = source else { return run.fill(0.0) };
-            run[..columns.start].fill(0.0);
-            run[columns.end..].fill(0.0);
-            let (run, n) = (&mut run[columns.clone()], columns.len());
-            match s {
-                1 => run.copy_from_slice(&x[from..from + n]),
-                _ => run.iter_mut().zip(x[from..].iter().step_by(s)).for_each(|(d, v)| *d = *v),
-            }
-        });
-    }
-
-    /// Adds `patches` back onto the input positions they were read from (the adjoint of
-    /// [`Self::im2col`]).
-    fn col2im(&self, patches: &[f32], rows: (usize, usize), dx: &mut [f32]) {
-        let ([_, wo], s) = (self.output_dims(), self.stride);
-        self.for_each_run(rows, |tile_row, source| {
-            let Some((columns, to)) = source else { return };
-            let run = &patches[tile_row..tile_row + wo][columns];
-            dx[to..].iter_mut().step_by(s).zip(run).for_each(|(d, v)| *d += v);
-        });
+        dst
     }
 
     fn check(&self, batch: usize, x: &[f32], weight: &[f32]) {
@@ -147,7 +136,123 @@ impl ConvGeometry {
             "a convolution with channels, an input and an output: {self:?}"
         );
         assert_eq!(x.len(), batch * self.input_len(), "x is [B, C_in, H, W]");
-        assert_eq!(weight.len(), self.channels_out * self.patch_len(), "weight is [C_out, C_in, k, k]");
+        assert_eq!(weight.len(), self.weight_len(), "weight is [C_out, C_in, k, k]");
+    }
+}
+
+/// A correlation of a `k × k` kernel with `channels` channels over a channels-last grid
+/// `[rows, cols, channels]` at stride `s`, as matrix products: `outputs` values at each of the
+/// `out_rows · cols` output positions (output row `r`, column `c` reads the grid from
+/// `(s · r, s · c)`; the columns past the valid output width are dropped by the caller).
+struct Product {
+    /// `[rows, cols]`.
+    grid: [usize; 2],
+    channels: usize,
+    kernel: usize,
+    stride: usize,
+    outputs: usize,
+    out_rows: usize,
+}
+
+impl Product {
+    /// Output positions: `out_rows · cols`.
+    fn positions(&self) -> usize {
+        self.out_rows * self.grid[1]
+    }
+
+    /// Length of a grid buffer: the grid and the zeros past it that the last positions read.
+    fn grid_len(&self) -> usize {
+        let ([rows, cols], k, s) = (self.grid, self.kernel, self.stride);
+        let reach = s * (self.positions() - 1) + (k - 1) * cols + k;
+        reach.max(rows * cols) * self.channels
+    }
+
+    /// `planes [channels, h, w]` on a zero grid, channels-last: value `(y, x)` at grid cell
+    /// `(offset + step · y, offset + step · x)`; values falling outside the grid are dropped.
+    fn scatter(&self, planes: &[f32], [h, w]: [usize; 2], step: usize, offset: isize) -> Vec<f32> {
+        let ([rows, cols], c) = (self.grid, self.channels);
+        let at = |i: usize| (offset + (step * i) as isize) as usize;
+        let xs = placed(offset, step, w, cols);
+        let mut grid = vec![0.0f32; self.grid_len()];
+        // Row by row, so that the grid row being written (`cols · channels` values) stays in cache.
+        for y in placed(offset, step, h, rows) {
+            let grid_row = &mut grid[at(y) * cols * c..][..cols * c];
+            for (channel, plane) in planes.chunks(h * w).enumerate() {
+                for x in xs.clone() {
+                    grid_row[at(x) * c + channel] = plane[y * w + x];
+                }
+            }
+        }
+        grid
+    }
+
+    /// `dst [rows' positions, outputs] = Σ_ky grid's kernel row ky · weight_ky` for output rows
+    /// `rows`: `weight [outputs, k, k, channels]`, `dst` row-major.
+    fn forward(&self, grid: &[f32], weight: &[f32], rows: Range<usize>, dst: &mut [f32]) {
+        let ([_, cols], c, s) = (self.grid, self.channels, self.stride);
+        let (first, count, run) = (rows.start * cols, rows.len() * cols, self.kernel * c);
+        for ky in 0..self.kernel {
+            matmul(
+                [count, self.outputs, run],
+                dst,
+                self.outputs,
+                ky > 0,
+                &grid[(s * first + ky * cols) * c..],
+                [s * c, 1],
+                &weight[ky * run..],
+                [1, self.kernel * run],
+            );
+        }
+    }
+
+    /// `dweight [outputs, k, k, channels]` (overwritten) `= Σ_positions dy [outputs, positions] ·
+    /// grid`, `dy` zero at the dropped positions.
+    fn weight_gradient(&self, grid: &[f32], dy: &[f32], dweight: &mut [f32]) {
+        let ([_, cols], c, s, n) = (self.grid, self.channels, self.stride, self.positions());
+        let run = self.kernel * c;
+        for ky in 0..self.kernel {
+            matmul(
+                [self.outputs, run, n],
+                &mut dweight[ky * run..],
+                self.kernel * run,
+                false,
+                dy,
+                [n, 1],
+                &grid[ky * cols * c..],
+                [s * c, 1],
+            );
+        }
+    }
+
+    /// Output rows per forward tile.
+    fn tile_rows(&self) -> usize {
+        let row_bytes = self.stride * self.grid[1] * self.channels * size_of::<f32>();
+        (TILE_BYTES / row_bytes).clamp(1, self.out_rows)
+    }
+}
+
+/// The `i < n` whose cell `offset + step · i` lies in `0..len`.
+fn placed(offset: isize, step: usize, n: usize, len: usize) -> Range<usize> {
+    let (step, len) = (step as isize, len as isize);
+    let first = if offset < 0 { (-offset + step - 1) / step } else { 0 };
+    let end = if len > offset { (len - offset + step - 1) / step } else { 0 };
+    let (first, end) = (first as usize, (end as usize).min(n));
+    first..end.max(first)
+}
+
+/// A product's output `[positions, channels]` (`cols` positions per row) as planes
+/// `[channels, h, w]` plus `bias` per channel, keeping each row's first `w` positions.
+fn planes(wide: &[f32], [h, w]: [usize; 2], cols: usize, bias: &[f32], out: &mut [f32]) {
+    let channels = bias.len();
+    // Row by row, so that the row being read (`cols · channels` values) stays in cache.
+    for y in 0..h {
+        let wide_row = &wide[y * cols * channels..][..cols * channels];
+        for (channel, &b) in bias.iter().enumerate() {
+            let line = &mut out[(channel * h + y) * w..][..w];
+            for (x, v) in line.iter_mut().enumerate() {
+                *v = wide_row[x * channels + channel] + b;
+            }
+        }
     }
 }
 
@@ -200,46 +305,26 @@ fn matmul(
 pub fn forward(geometry: &ConvGeometry, batch: usize, x: &[f32], weight: &[f32], bias: &[f32]) -> Vec<f32> {
     geometry.check(batch, x, weight);
     assert_eq!(bias.len(), geometry.channels_out, "bias is [C_out]");
-    let g = geometry;
-    let ([ho, wo], patch_len, c_out) = (g.output_dims(), g.patch_len(), g.channels_out);
-    let tiles: Vec<(usize, usize)> = g.tiles().collect();
-    let work: Vec<(usize, (usize, usize))> =
-        (0..batch).flat_map(|row| tiles.iter().map(move |&rows| (row, rows))).collect();
-    // Each tile's output `[C_out, rows · W_out]`, in `work`'s order.
-    let blocks: Vec<Vec<f32>> = work
-        .par_iter()
-        .map_init(
-            || vec![0.0f32; patch_len * g.tile_rows() * wo],
-            |patches, &(row, rows)| {
-                let tile = (rows.1 - rows.0) * wo;
-                g.im2col(&x[row * g.input_len()..][..g.input_len()], rows, &mut patches[..patch_len * tile]);
-                let mut block = vec![0.0f32; c_out * tile];
-                matmul(
-                    [c_out, tile, patch_len],
-                    &mut block,
-                    tile,
-                    false,
-                    weight,
-                    [patch_len, 1],
-                    patches,
-                    [tile, 1],
-                );
-                for (channel, run) in block.chunks_mut(tile).enumerate() {
-                    run.iter_mut().for_each(|v| *v += bias[channel]);
-                }
-                block
-            },
-        )
-        .collect();
+    let (g, product) = (geometry, geometry.forward_product());
+    let ([ho, wo], cols, c_out) = (g.output_dims(), product.grid[1], g.channels_out);
+    let weight = g.relayout(weight, ConvGeometry::burn_index, ConvGeometry::forward_index);
+    let grids: Vec<Vec<f32>> =
+        x.par_chunks(g.input_len()).map(|x| product.scatter(x, g.input, 1, g.padding as isize)).collect();
+    let (row_len, tile_rows) = (product.positions() * c_out, product.tile_rows());
+    let mut wide = vec![0.0f32; batch * row_len];
+    wide.par_chunks_mut(row_len)
+        .zip(grids.par_iter())
+        .flat_map(|(row, grid)| {
+            row.par_chunks_mut(tile_rows * cols * c_out).enumerate().map(move |t| (grid, t))
+        })
+        .for_each(|(grid, (tile, dst))| {
+            let first = tile * tile_rows;
+            product.forward(grid, &weight, first..(first + tile_rows).min(ho), dst)
+        });
     let mut out = vec![0.0f32; batch * g.output_len()];
-    out.par_chunks_mut(g.output_len()).zip(blocks.par_chunks(tiles.len())).for_each(|(out, blocks)| {
-        for (&rows, block) in tiles.iter().zip(blocks) {
-            let tile = (rows.1 - rows.0) * wo;
-            for (channel, run) in block.chunks(tile).enumerate() {
-                out[channel * ho * wo + rows.0 * wo..][..tile].copy_from_slice(run);
-            }
-        }
-    });
+    out.par_chunks_mut(g.output_len())
+        .zip(wide.par_chunks(row_len))
+        .for_each(|(out, wide)| planes(wide, [ho, wo], cols, bias, out));
     out
 }
 
@@ -256,63 +341,46 @@ pub fn backward(
     geometry.check(batch, x, weight);
     let g = geometry;
     assert_eq!(dy.len(), batch * g.output_len(), "dy is [B, C_out, H_out, W_out]");
-    let ([ho, wo], patch_len, c_out) = (g.output_dims(), g.patch_len(), g.channels_out);
+    let ([ho, wo], c_out, (k, p)) = (g.output_dims(), g.channels_out, (g.kernel, g.padding));
+    let (product, transposed) = (g.forward_product(), g.input_gradient_product());
+    let flipped = g.relayout(weight, ConvGeometry::burn_index, ConvGeometry::flipped_index);
+    let no_bias = vec![0.0f32; g.channels_in];
     let mut dx = vec![0.0f32; if input_gradient { batch * g.input_len() } else { 0 }];
     let dx_rows: Vec<&mut [f32]> = match input_gradient {
         true => dx.chunks_mut(g.input_len()).collect(),
         false => (0..batch).map(|_| &mut [][..]).collect(),
     };
-    // Each batch row's share of the weight and bias gradients, summed afterwards in row order,
-    // so that the result does not depend on how the rows were spread over threads.
+    // Each batch row's input gradient and share of the weight and bias gradients; the shares are
+    // summed afterwards in row order, so that the result does not depend on the threads.
     let shares: Vec<(Vec<f32>, Vec<f32>)> = dx_rows
         .into_par_iter()
         .zip(x.par_chunks(g.input_len()))
         .zip(dy.par_chunks(g.output_len()))
         .map(|((dx, x), dy)| {
-            let (mut dweight, mut dbias) = (vec![0.0f32; c_out * patch_len], vec![0.0f32; c_out]);
-            let mut patches = vec![0.0f32; patch_len * g.tile_rows() * wo];
-            for rows in g.tiles() {
-                let tile = (rows.1 - rows.0) * wo;
-                let dy_tile = &dy[rows.0 * wo..];
-                g.im2col(x, rows, &mut patches[..patch_len * tile]);
-                // dweight [C_out, C_in·k²] += dy [C_out, tile] · patchesᵀ [tile, C_in·k²]
-                matmul(
-                    [c_out, patch_len, tile],
-                    &mut dweight,
-                    patch_len,
-                    true,
-                    dy_tile,
-                    [ho * wo, 1],
-                    &patches,
-                    [1, tile],
-                );
-                if !input_gradient {
-                    continue;
-                }
-                // dpatches [C_in·k², tile] = weightᵀ [C_in·k², C_out] · dy [C_out, tile]
-                matmul(
-                    [patch_len, tile, c_out],
-                    &mut patches,
-                    tile,
-                    false,
-                    weight,
-                    [1, patch_len],
-                    dy_tile,
-                    [ho * wo, 1],
-                );
-                g.col2im(&patches[..patch_len * tile], rows, dx);
+            let grid = product.scatter(x, g.input, 1, p as isize);
+            let cols = product.grid[1];
+            let mut dy_wide = vec![0.0f32; c_out * product.positions()];
+            for (wide, line) in dy_wide.chunks_mut(cols).zip(dy.chunks(wo)) {
+                wide[..wo].copy_from_slice(line);
             }
-            for (channel, plane) in dy.chunks(ho * wo).enumerate() {
-                dbias[channel] += plane.iter().sum::<f32>();
+            let mut dweight = vec![0.0f32; g.weight_len()];
+            product.weight_gradient(&grid, &dy_wide, &mut dweight);
+            let dbias = dy.chunks(ho * wo).map(|plane| plane.iter().sum()).collect();
+            if input_gradient {
+                let spread = transposed.scatter(dy, [ho, wo], g.stride, k as isize - 1 - p as isize);
+                let mut dx_wide = vec![0.0f32; transposed.positions() * g.channels_in];
+                transposed.forward(&spread, &flipped, 0..g.input[0], &mut dx_wide);
+                planes(&dx_wide, g.input, transposed.grid[1], &no_bias, dx);
             }
             (dweight, dbias)
         })
         .collect();
-    let (mut dweight, mut dbias) = (vec![0.0f32; c_out * patch_len], vec![0.0f32; c_out]);
+    let (mut dweight, mut dbias) = (vec![0.0f32; g.weight_len()], vec![0.0f32; c_out]);
     for (dw, db) in shares {
         dweight.iter_mut().zip(dw).for_each(|(a, b)| *a += b);
         dbias.iter_mut().zip(db).for_each(|(a, b)| *a += b);
     }
+    let dweight = g.relayout(&dweight, ConvGeometry::forward_index, ConvGeometry::burn_index);
     (input_gradient.then_some(dx), dweight, dbias)
 }
 
@@ -375,8 +443,10 @@ mod tests {
             // A stride longer than the kernel, and strided without padding.
             g(2, 3, [7, 9], 1, 2, 0),
             g(3, 2, [8, 7], 3, 2, 0),
-            // Enough output rows for several tiles.
-            g(8, 3, [40, 30], 3, 1, 1),
+            // Padding wider than the kernel: output rows that read only padding.
+            g(2, 3, [3, 4], 3, 2, 3),
+            // Enough input bytes per output row for several forward tiles.
+            g(64, 2, [24, 128], 3, 1, 1),
         ]
     }
 
@@ -385,7 +455,7 @@ mod tests {
         for g in geometries() {
             let batch = 3;
             let x = values(batch * g.input_len(), 1);
-            let weight = values(g.channels_out * g.patch_len(), 2);
+            let weight = values(g.weight_len(), 2);
             let bias = values(g.channels_out, 3);
             let out = forward(&g, batch, &x, &weight, &bias);
             let expected = brute_force(&g, batch, &x, &weight, &bias);
@@ -396,10 +466,10 @@ mod tests {
 
     #[test]
     fn the_gradients_match_finite_differences() {
-        for g in geometries().into_iter().filter(|g| g.input[0] < 40) {
+        for g in geometries().into_iter().filter(|g| g.input_len() < 2000) {
             let batch = 2;
             let x = values(batch * g.input_len(), 4);
-            let weight = values(g.channels_out * g.patch_len(), 5);
+            let weight = values(g.weight_len(), 5);
             let bias = values(g.channels_out, 6);
             // The loss Σ r · conv(x): its gradient with respect to the output is r.
             let r: Vec<f32> = values(batch * g.output_len(), 7);

@@ -4,10 +4,11 @@
 //! Occupancy tensors are `[batch, Z, X, Y]` (height slices as channels), 1 = occupied.
 
 pub mod conv;
-pub mod conv_backend;
 pub mod conv_kernel;
+pub mod flex_kernels;
 pub mod loss;
 pub mod model;
 pub mod norm;
+pub mod norm_kernel;
 pub mod pretrain;
 pub mod quantizer;

@@ -4,7 +4,6 @@
 //! decoder mirroring the encoder → occupancy logits `[B, Z, X, Y]`. `f = 2^(levels − 1)`.
 
 use burn::prelude::*;
-use burn::tensor::activation;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
@@ -126,8 +125,8 @@ impl ResBlock {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let h = self.conv1.forward(activation::silu(self.norm1.forward(x.clone())));
-        let h = self.conv2.forward(activation::silu(self.norm2.forward(h)));
+        let h = self.conv1.forward(self.norm1.forward_silu(x.clone()));
+        let h = self.conv2.forward(self.norm2.forward_silu(h));
         match &self.shortcut {
             Some(projection) => projection.forward(x) + h,
             None => x + h,
@@ -243,7 +242,7 @@ impl Encoder {
             }
         }
         let h = self.mid.forward(h);
-        self.conv_out.forward(activation::silu(self.norm_out.forward(h)))
+        self.conv_out.forward(self.norm_out.forward_silu(h))
     }
 }
 
@@ -268,7 +267,7 @@ impl Decoder {
                 h = up.forward(interpolate(h, options));
             }
         }
-        self.conv_out.forward(activation::silu(self.norm_out.forward(h)))
+        self.conv_out.forward(self.norm_out.forward_silu(h))
     }
 }
 

@@ -4,11 +4,15 @@
 //! the activation forwards and about twice that backwards. Here `γ / σ` and `β − μ·γ / σ` are
 //! computed per sample and channel first (`[B, C, 1]`, tiny), so the activation is touched by the
 //! statistics (`x²`) and one multiply-add. Parameters are `GroupNorm`'s (`gamma`, `beta`, `[C]`)
-//! under the same names.
+//! under the same names. [`Norm::forward_silu`], the pair every ResNet block applies, runs the
+//! project's fused kernel on `flex` ([`norm_kernel`](crate::norm_kernel)).
 
 use burn::module::Param;
 use burn::nn::GroupNormConfig;
 use burn::prelude::*;
+use burn::tensor::activation;
+
+use crate::flex_kernels;
 
 /// `G` groups over `C` channels; `ε` inside the square root.
 #[derive(Config, Debug)]
@@ -64,5 +68,14 @@ impl Norm {
         let scale = per_channel(inv_std) * self.gamma.val().reshape([1, c, 1]);
         let shift = self.beta.val().reshape([1, c, 1]) - per_channel(mean) * scale.clone();
         (x.reshape([b, c, h * w]) * scale + shift).reshape([b, c, h, w])
+    }
+
+    /// `silu(self.forward(x))`, `[B, C, H, W]` → `[B, C, H, W]`: one pass forwards and one
+    /// backwards on `flex` in `f32`, burn's operations elsewhere.
+    pub fn forward_silu(&self, x: Tensor<4>) -> Tensor<4> {
+        let (gamma, beta) = (self.gamma.val(), self.beta.val());
+        flex_kernels::norm_silu(x, gamma, beta, self.groups, self.epsilon, |x| {
+            activation::silu(self.forward(x))
+        })
     }
 }

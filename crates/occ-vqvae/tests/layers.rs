@@ -6,7 +6,7 @@ use burn::module::Param;
 use burn::nn::conv::Conv2d;
 use burn::nn::{GroupNorm, PaddingConfig2d};
 use burn::prelude::*;
-use burn::tensor::{Distribution, Gradients};
+use burn::tensor::{Distribution, Gradients, activation};
 use occ_vqvae::conv::ConvConfig;
 use occ_vqvae::norm::NormConfig;
 
@@ -57,7 +57,7 @@ fn assert_same_gradient<const D: usize>(what: &str, param: Tensor<D>, grads: &(G
 fn conv_equals_burn_conv2d_forward_and_gradients() {
     let device = Device::flex().autodiff();
     // (C_in, C_out, k, stride, padding, H, W) at batch 2: the 1×1 matmul path and the project's
-    // kernel (`occ_vqvae::conv_backend`) with and without padding, strided, a 5×5 kernel, and
+    // kernel (`occ_vqvae::flex_kernels`) with and without padding, strided, a 5×5 kernel, and
     // more output rows than one of its tiles holds.
     let cases = [
         (5, 3, 1, 1, 0, 7, 5),
@@ -130,5 +130,21 @@ fn norm_equals_burn_group_norm_forward_and_gradients() {
         for (name, param) in [("γ", ours.gamma.val()), ("β", ours.beta.val())] {
             assert_same_gradient(&format!("{what}: ∂{name}"), param, &grads);
         }
+
+        // The fused `silu(norm(x))` (the project's kernel on flex) against burn's two operations.
+        let what = format!("{what}, then SiLU");
+        let x = Tensor::<4>::random([2, c, h, w], Distribution::Normal(offset, 1.5), &device);
+        let grads = compare_forward_and_input_gradient(
+            &what,
+            x.clone(),
+            |x| ours.forward_silu(x),
+            |x| activation::silu(reference.forward(x)),
+        );
+        for (name, param) in [("γ", ours.gamma.val()), ("β", ours.beta.val())] {
+            assert_same_gradient(&format!("{what}: ∂{name}"), param, &grads);
+        }
+        let (x, ours, reference) = (x.inner(), ours.valid(), reference.valid());
+        let expected = activation::silu(reference.forward(x.clone()));
+        assert_close(&format!("{what}: inference"), ours.forward_silu(x), expected, 1e-5);
     }
 }

@@ -1,7 +1,8 @@
-//! [`conv_kernel`] as a burn operation on the `flex` backend, with its own backward pass: a
-//! backend extension (`burn::backend::backend_extension`) implemented for `Flex` and
-//! `Autodiff<Flex>`. [`conv2d`] sends `f32` tensors on a `flex` device to it and everything else
-//! to burn's `conv2d`.
+//! The project's CPU kernels ([`conv_kernel`], [`norm_kernel`]) as burn operations on the `flex`
+//! backend, each with its own backward pass: a backend extension
+//! (`burn::backend::backend_extension`) implemented for `Flex` and `Autodiff<Flex>`. [`conv2d`]
+//! and [`norm_silu`] send `f32` tensors on a `flex` device to them and everything else to burn's
+//! own operations.
 
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -17,17 +18,28 @@ use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, TensorData};
 
 use crate::conv_kernel::{self, ConvGeometry};
+use crate::norm_kernel::{self, NormShape};
 
-/// A square-kernel convolution with a bias: `x [B, C_in, H, W]`, `weight [C_out, C_in, k, k]`,
-/// `bias [C_out]`, stride and zero padding the same along both axes.
 #[backend_extension(Flex, Autodiff)]
-pub trait KernelConv: Backend {
+pub trait FlexKernels: Backend {
+    /// A square-kernel convolution with a bias: `x [B, C_in, H, W]`, `weight [C_out, C_in, k, k]`,
+    /// `bias [C_out]`, stride and zero padding the same along both axes.
     fn kernel_conv2d(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         stride: usize,
         padding: usize,
+    ) -> FloatTensor<Self>;
+
+    /// `silu(group_norm(x))` with `groups` groups, `ε = epsilon`: `x [B, C, H, W]`, `gamma` and
+    /// `beta` `[C]`.
+    fn kernel_norm_silu(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        groups: usize,
+        epsilon: f64,
     ) -> FloatTensor<Self>;
 }
 
@@ -62,7 +74,7 @@ fn flex_tensor(values: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape.into()))
 }
 
-impl KernelConv for Flex {
+impl FlexKernels for Flex {
     fn kernel_conv2d(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -76,6 +88,25 @@ impl KernelConv for Flex {
         let out = conv_kernel::forward(&geometry, batch, values(&x), values(&weight), values(&bias));
         flex_tensor(out, [batch, geometry.channels_out, height, width])
     }
+
+    fn kernel_norm_silu(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        groups: usize,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        let (x, gamma, beta) = (contiguous(x), contiguous(gamma), contiguous(beta));
+        let shape = norm_shape(&x.shape(), groups, epsilon);
+        let y = norm_kernel::forward(&shape, values(&x), values(&gamma), values(&beta));
+        flex_tensor(y, x.shape())
+    }
+}
+
+/// The layout of a normalisation of `x [B, C, H, W]`.
+fn norm_shape(x: &[usize], groups: usize, epsilon: f64) -> NormShape {
+    assert_eq!(x.len(), 4, "x is [B, C, H, W], got {x:?}");
+    NormShape { batch: x[0], channels: x[1], plane: x[2] * x[3], groups, epsilon }
 }
 
 /// The backward step: `(x, weight)` as checkpointed nodes, stride, padding.
@@ -113,7 +144,7 @@ impl Backward<Flex, 3> for KernelConvBackward {
     }
 }
 
-impl<C: CheckpointStrategy> KernelConv for Autodiff<Flex, C> {
+impl<C: CheckpointStrategy> FlexKernels for Autodiff<Flex, C> {
     fn kernel_conv2d(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -136,23 +167,98 @@ impl<C: CheckpointStrategy> KernelConv for Autodiff<Flex, C> {
             OpsKind::UnTracked(prep) => prep.finish(forward(x, weight, bias)),
         }
     }
+
+    fn kernel_norm_silu(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        groups: usize,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        let prepared =
+            NormSiluBackward.prepare::<C>([x.node(), gamma.node(), beta.node()]).compute_bound().stateful();
+        let forward = |x, gamma, beta| {
+            Flex::kernel_norm_silu(Self::inner(x), Self::inner(gamma), Self::inner(beta), groups, epsilon)
+        };
+        match prepared {
+            OpsKind::Tracked(mut prep) => {
+                let state =
+                    ([prep.checkpoint(&x), prep.checkpoint(&gamma), prep.checkpoint(&beta)], groups, epsilon);
+                prep.finish(state, forward(x, gamma, beta))
+            }
+            OpsKind::UnTracked(prep) => prep.finish(forward(x, gamma, beta)),
+        }
+    }
+}
+
+/// The backward step of `norm_silu`: `(x, γ, β)` as checkpointed nodes, groups, `ε`.
+#[derive(Debug)]
+struct NormSiluBackward;
+
+impl Backward<Flex, 3> for NormSiluBackward {
+    type State = ([NodeId; 3], usize, f64);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let [node_x, node_gamma, node_beta] = ops.parents;
+        let dy = contiguous(grads.consume::<Flex>(&ops.node));
+        let (states, groups, epsilon) = ops.state;
+        let [x, gamma, beta] =
+            states.map(|state| contiguous(checkpointer.retrieve_node_output::<FlexTensor>(state)));
+        let (x_shape, channels) = (x.shape(), gamma.shape());
+        let shape = norm_shape(&x_shape, groups, epsilon);
+        let (dx, dgamma, dbeta) =
+            norm_kernel::backward(&shape, values(&x), values(&gamma), values(&beta), values(&dy));
+        for (node, gradient, shape) in
+            [(node_x, dx, x_shape), (node_gamma, dgamma, channels.clone()), (node_beta, dbeta, channels)]
+        {
+            if let Some(node) = node {
+                grads.register::<Flex>(node.id, flex_tensor(gradient, shape));
+            }
+        }
+    }
+}
+
+/// Whether every tensor lies on a `flex` device in `f32`, where the kernels run.
+fn on_flex(device: Device, dtypes: [DType; 3]) -> bool {
+    device.inner() == Device::flex() && dtypes == [DType::F32; 3]
 }
 
 /// `conv2d(x, weight) + bias` with stride and zero padding `[s, s]`, `[p, p]`: `x [B, C_in, H, W]`,
 /// `weight [C_out, C_in, k, k]`, `bias [C_out]` → `[B, C_out, H_out, W_out]`. On a `flex` device in
 /// `f32` it runs [`conv_kernel`] (and its backward pass); elsewhere burn's `conv2d`.
 pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, stride: usize, padding: usize) -> Tensor<4> {
-    let on_flex =
-        x.device().inner() == Device::flex() && [x.dtype(), weight.dtype(), bias.dtype()] == [DType::F32; 3];
-    if !on_flex {
+    if !on_flex(x.device(), [x.dtype(), weight.dtype(), bias.dtype()]) {
         let options = ConvOptions::new([stride, stride], [padding, padding], [1, 1], 1);
         return module::conv2d(x, weight, Some(bias), options);
     }
-    Tensor::from_dispatch(<Dispatch as KernelConv>::kernel_conv2d(
+    Tensor::from_dispatch(<Dispatch as FlexKernels>::kernel_conv2d(
         x.into_dispatch(),
         weight.into_dispatch(),
         bias.into_dispatch(),
         stride,
         padding,
+    ))
+}
+
+/// `silu(norm(x))` for a group normalisation whose per-channel `gamma`, `beta` and `ε` are given,
+/// `x [B, C, H, W]`: on a `flex` device in `f32` [`norm_kernel`] (and its backward pass), elsewhere
+/// `composed`, the same function in burn's operations.
+pub fn norm_silu(
+    x: Tensor<4>,
+    gamma: Tensor<1>,
+    beta: Tensor<1>,
+    groups: usize,
+    epsilon: f64,
+    composed: impl FnOnce(Tensor<4>) -> Tensor<4>,
+) -> Tensor<4> {
+    if !on_flex(x.device(), [x.dtype(), gamma.dtype(), beta.dtype()]) {
+        return composed(x);
+    }
+    Tensor::from_dispatch(<Dispatch as FlexKernels>::kernel_norm_silu(
+        x.into_dispatch(),
+        gamma.into_dispatch(),
+        beta.into_dispatch(),
+        groups,
+        epsilon,
     ))
 }
