@@ -177,10 +177,12 @@ impl Product {
         // Row by row, so that the grid row being written (`cols · channels` values) stays in cache.
         for y in placed(offset, step, h, rows) {
             let grid_row = &mut grid[at(y) * cols * c..][..cols * c];
+            if xs.is_empty() {
+                continue;
+            }
             for (channel, plane) in planes.chunks(h * w).enumerate() {
-                for x in xs.clone() {
-                    grid_row[at(x) * c + channel] = plane[y * w + x];
-                }
+                let cells = grid_row[at(xs.start) * c + channel..].iter_mut().step_by(step * c);
+                cells.zip(&plane[y * w..][xs.clone()]).for_each(|(cell, &value)| *cell = value);
             }
         }
         grid
@@ -249,9 +251,8 @@ fn planes(wide: &[f32], [h, w]: [usize; 2], cols: usize, bias: &[f32], out: &mut
         let wide_row = &wide[y * cols * channels..][..cols * channels];
         for (channel, &b) in bias.iter().enumerate() {
             let line = &mut out[(channel * h + y) * w..][..w];
-            for (x, v) in line.iter_mut().enumerate() {
-                *v = wide_row[x * channels + channel] + b;
-            }
+            let values = wide_row[channel..].iter().step_by(channels);
+            line.iter_mut().zip(values).for_each(|(v, &value)| *v = value + b);
         }
     }
 }
