@@ -1,8 +1,8 @@
-//! The project's CPU kernels ([`conv_kernel`], [`norm_kernel`]) as burn operations on the `flex`
-//! backend, each with its own backward pass: a backend extension
-//! (`burn::backend::backend_extension`) implemented for `Flex` and `Autodiff<Flex>`. [`conv2d`]
-//! and [`norm_silu`] send `f32` tensors on a `flex` device to them and everything else to burn's
-//! own operations.
+//! The project's CPU kernels ([`conv_kernel`], [`norm_kernel`], [`loss_kernel`]) as burn
+//! operations on the `flex` backend, each with its own backward pass: a backend extension
+//! (`burn::backend::backend_extension`) implemented for `Flex` and `Autodiff<Flex>`. [`conv2d`],
+//! [`norm_silu`] and [`occupancy_loss`] send `f32` tensors on a `flex` device to them and everything
+//! else to burn's own operations.
 
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -18,6 +18,7 @@ use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, TensorData};
 
 use crate::conv_kernel::{self, ConvGeometry};
+use crate::loss_kernel;
 use crate::norm_kernel::{self, NormShape};
 
 #[backend_extension(Flex, Autodiff)]
@@ -41,6 +42,53 @@ pub trait FlexKernels: Backend {
         groups: usize,
         epsilon: f64,
     ) -> FloatTensor<Self>;
+
+    /// An occupancy loss of `logits [N, P]` against 0/1 `labels [N, P]`, `[1]` (see
+    /// [`OccupancyLoss`], whose [`OccupancyLoss::code`] `loss` is).
+    fn kernel_occupancy_loss(
+        logits: FloatTensor<Self>,
+        labels: FloatTensor<Self>,
+        loss: usize,
+    ) -> FloatTensor<Self>;
+}
+
+/// The losses of [`loss_kernel`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OccupancyLoss {
+    /// Binary cross-entropy with logits, the mean over every element.
+    Bce,
+    /// The flat binary Lovász hinge of each row, the mean over rows.
+    LovaszRows,
+}
+
+impl OccupancyLoss {
+    /// The number the backend extension carries (its methods take plain arguments).
+    fn code(self) -> usize {
+        self as usize
+    }
+
+    fn from_code(code: usize) -> Self {
+        [Self::Bce, Self::LovaszRows][code]
+    }
+
+    /// The loss of `logits [N, P]` against `labels` and its gradient with respect to the logits.
+    fn value_and_gradient(self, logits: &[f32], labels: &[f32], rows: usize) -> (f32, Vec<f32>) {
+        match self {
+            Self::Bce => loss_kernel::bce_with_logits(logits, labels),
+            Self::LovaszRows => loss_kernel::lovasz_hinge_rows(logits, labels, rows),
+        }
+    }
+}
+
+/// An occupancy loss of `logits` against `labels` (`[N, P]` flex tensors) and its gradient
+/// `[N, P]`.
+fn occupancy_loss_kernel(logits: FlexTensor, labels: FlexTensor, loss: usize) -> (FlexTensor, FlexTensor) {
+    let (logits, labels) = (contiguous(logits), contiguous(labels));
+    let shape = logits.shape();
+    assert!(shape.len() == 2 && labels.shape() == shape, "logits and labels [N, P] of one shape");
+    let (value, gradient) =
+        OccupancyLoss::from_code(loss).value_and_gradient(values(&logits), values(&labels), shape[0]);
+    (flex_tensor(vec![value], [1]), flex_tensor(gradient, shape))
 }
 
 /// The geometry and batch size of a convolution of `x` by `weight`.
@@ -100,6 +148,14 @@ impl FlexKernels for Flex {
         let shape = norm_shape(&x.shape(), groups, epsilon);
         let y = norm_kernel::forward(&shape, values(&x), values(&gamma), values(&beta));
         flex_tensor(y, x.shape())
+    }
+
+    fn kernel_occupancy_loss(
+        logits: FloatTensor<Self>,
+        labels: FloatTensor<Self>,
+        loss: usize,
+    ) -> FloatTensor<Self> {
+        occupancy_loss_kernel(logits, labels, loss).0
     }
 }
 
@@ -189,6 +245,39 @@ impl<C: CheckpointStrategy> FlexKernels for Autodiff<Flex, C> {
             OpsKind::UnTracked(prep) => prep.finish(forward(x, gamma, beta)),
         }
     }
+
+    fn kernel_occupancy_loss(
+        logits: FloatTensor<Self>,
+        labels: FloatTensor<Self>,
+        loss: usize,
+    ) -> FloatTensor<Self> {
+        let labels = Self::inner(labels);
+        match OccupancyLossBackward.prepare::<C>([logits.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let (value, gradient) = occupancy_loss_kernel(Self::inner(logits), labels, loss);
+                prep.finish(gradient, value)
+            }
+            OpsKind::UnTracked(prep) => {
+                prep.finish(Flex::kernel_occupancy_loss(Self::inner(logits), labels, loss))
+            }
+        }
+    }
+}
+
+/// The backward step of an occupancy loss: its gradient, computed with the value.
+#[derive(Debug)]
+struct OccupancyLossBackward;
+
+impl Backward<Flex, 1> for OccupancyLossBackward {
+    type State = FlexTensor;
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let upstream = contiguous(grads.consume::<Flex>(&ops.node));
+        let [Some(node)] = ops.parents else { return };
+        let (scale, gradient) = (values(&upstream)[0], contiguous(ops.state));
+        let scaled = values(&gradient).iter().map(|g| g * scale).collect();
+        grads.register::<Flex>(node.id, flex_tensor(scaled, gradient.shape()));
+    }
 }
 
 /// The backward step of `norm_silu`: `(x, γ, β)` as checkpointed nodes, groups, `ε`.
@@ -260,5 +349,25 @@ pub fn norm_silu(
         beta.into_dispatch(),
         groups,
         epsilon,
+    ))
+}
+
+/// `loss` of `logits [N, P]` against 0/1 `labels [N, P]` (`N, P > 0`), `[1]`: on a `flex` device
+/// in `f32`, with labels that need no gradient, [`loss_kernel`] (the gradient computed with the
+/// value); elsewhere `composed`, the same loss in burn's operations.
+pub fn occupancy_loss(
+    logits: Tensor<2>,
+    labels: Tensor<2>,
+    loss: OccupancyLoss,
+    composed: impl FnOnce(Tensor<2>, Tensor<2>) -> Tensor<1>,
+) -> Tensor<1> {
+    let dtypes = [logits.dtype(), labels.dtype(), DType::F32];
+    if !on_flex(logits.device(), dtypes) || labels.is_require_grad() {
+        return composed(logits, labels);
+    }
+    Tensor::from_dispatch(<Dispatch as FlexKernels>::kernel_occupancy_loss(
+        logits.into_dispatch(),
+        labels.into_dispatch(),
+        loss.code(),
     ))
 }

@@ -7,6 +7,7 @@ pub mod conv;
 pub mod conv_kernel;
 pub mod flex_kernels;
 pub mod loss;
+pub mod loss_kernel;
 pub mod model;
 pub mod norm;
 pub mod norm_kernel;

@@ -1,0 +1,107 @@
+//! CPU kernels in `f32` for the VQ-VAE's two occupancy losses, each returning its value and its
+//! gradient with respect to the logits in one pass (rows in parallel), where burn composes each
+//! from several operations on one thread and sorts the Lovász errors with their indices. The
+//! formulas are [`loss`](crate::loss)'s; the gradients are those burn's autodiff gives there
+//! (`relu`'s is 0 at 0).
+
+use rayon::prelude::*;
+
+/// `mean(softplus(x) − x·z)` over every element and its gradient `(sigmoid(x) − z) / n`;
+/// `logits` and `targets` of one length `n > 0`.
+pub fn bce_with_logits(logits: &[f32], targets: &[f32]) -> (f32, Vec<f32>) {
+    assert!(!logits.is_empty() && logits.len() == targets.len(), "logits and targets of one length");
+    let n = logits.len() as f32;
+    let mut gradient = vec![0.0f32; logits.len()];
+    const CHUNK: usize = 16 * 1024;
+    let sum: f64 = gradient
+        .par_chunks_mut(CHUNK)
+        .zip(logits.par_chunks(CHUNK).zip(targets.par_chunks(CHUNK)))
+        .map(|(gradient, (logits, targets))| {
+            let mut sum = 0.0f64;
+            for ((g, &x), &z) in gradient.iter_mut().zip(logits).zip(targets) {
+                let softplus = x.max(0.0) + (-x.abs()).exp().ln_1p();
+                sum += (softplus - x * z) as f64;
+                *g = (1.0 / (1.0 + (-x).exp()) - z) / n;
+            }
+            sum
+        })
+        .sum();
+    ((sum / n as f64) as f32, gradient)
+}
+
+/// The mean over `rows` rows (`logits`, `labels` `[rows, P]`, `P > 0`, labels 0/1) of each row's
+/// flat binary Lovász hinge, `Σ_k relu(e_(k)) · g_k` with hinge errors `e = 1 − logit · (2·label − 1)`
+/// sorted in decreasing order and `g` the Lovász extension's gradient of the sorted labels
+/// ([`lovasz_grad`](crate::loss::lovasz_grad)); and its gradient.
+pub fn lovasz_hinge_rows(logits: &[f32], labels: &[f32], rows: usize) -> (f32, Vec<f32>) {
+    assert!(
+        rows > 0 && !logits.is_empty() && logits.len() == labels.len() && logits.len().is_multiple_of(rows),
+        "logits and labels [rows, P] of one shape"
+    );
+    let p = logits.len() / rows;
+    let mut gradient = vec![0.0f32; logits.len()];
+    let sum: f64 = gradient
+        .par_chunks_mut(p)
+        .zip(logits.par_chunks(p).zip(labels.par_chunks(p)))
+        .map(|(gradient, (logits, labels))| {
+            let sign = |i: usize| 2.0 * labels[i] - 1.0;
+            let mut order: Vec<(f32, u32)> =
+                logits.iter().enumerate().map(|(i, &x)| (1.0 - x * sign(i), i as u32)).collect();
+            order.par_sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
+            let positives = labels.iter().map(|&l| l as f64).sum::<f64>();
+            let (mut seen_positive, mut seen_negative, mut previous, mut loss) =
+                (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+            for &(error, i) in &order {
+                let label = labels[i as usize] as f64;
+                seen_positive += label;
+                seen_negative += 1.0 - label;
+                let jaccard = 1.0 - (positives - seen_positive) / (positives + seen_negative);
+                let g = jaccard - previous;
+                previous = jaccard;
+                if error > 0.0 {
+                    loss += error as f64 * g;
+                    gradient[i as usize] = (-g * sign(i as usize) as f64 / rows as f64) as f32;
+                }
+            }
+            loss
+        })
+        .sum();
+    ((sum / rows as f64) as f32, gradient)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_lovasz_row_by_hand() {
+        // Errors 1 − x·s: [0.5, 0.8, −1.0, 0.9]; sorted: 0.9 (label 1), 0.8 (0), 0.5 (1), −1.0 (0).
+        // Two positives; the Jaccard loss after each: 1 − 1/2, 1 − 1/3, 1 − 0/3, 1 − 0/4, so
+        // g = [1/2, 1/6, 1/3, 0], and the loss 0.9/2 + 0.8/6 + 0.5/3 = 0.75.
+        let (loss, gradient) = lovasz_hinge_rows(&[0.5, -0.2, -2.0, 0.1], &[1.0, 0.0, 0.0, 1.0], 1);
+        assert!((loss - 0.75).abs() < 1e-6, "{loss}");
+        // ∂/∂x_i = −g · s_i where the error is positive.
+        let expected = [-1.0 / 3.0, 1.0 / 6.0, 0.0, -0.5];
+        for (g, e) in gradient.iter().zip(expected) {
+            assert!((g - e).abs() < 1e-6, "{gradient:?}");
+        }
+        // Two rows: the mean of the rows' losses, each gradient halved.
+        let (two, halves) = lovasz_hinge_rows(
+            &[0.5, -0.2, -2.0, 0.1, 0.5, -0.2, -2.0, 0.1],
+            &[1.0, 0.0, 0.0, 1.0].repeat(2),
+            2,
+        );
+        assert!((two - 0.75).abs() < 1e-6 && (halves[3] + 0.25).abs() < 1e-6, "{two} {halves:?}");
+    }
+
+    #[test]
+    fn bce_by_hand() {
+        let (loss, gradient) = bce_with_logits(&[0.0, 2.0], &[1.0, 0.0]);
+        let expected = (2f32.ln() + (1.0 + 2f32.exp()).ln()) / 2.0;
+        assert!((loss - expected).abs() < 1e-6, "{loss}");
+        let sigmoid2 = 1.0 / (1.0 + (-2f32).exp());
+        assert!(
+            (gradient[0] - (0.5 - 1.0) / 2.0).abs() < 1e-6 && (gradient[1] - sigmoid2 / 2.0).abs() < 1e-6
+        );
+    }
+}
