@@ -40,11 +40,12 @@ pub struct ConvGeometry {
 
 impl ConvGeometry {
     /// `[H_out, W_out] = [(H + 2p − k) / s + 1, (W + 2p − k) / s + 1]`; `None` when the padded input
-    /// is smaller than the kernel or the stride is 0.
+    /// is smaller than the kernel, or the kernel or the stride is 0.
     pub fn output(&self) -> Option<[usize; 2]> {
         let side = |n: usize| {
             let padded = n + 2 * self.padding;
-            (self.stride > 0 && padded >= self.kernel).then(|| (padded - self.kernel) / self.stride + 1)
+            (self.stride > 0 && self.kernel > 0 && padded >= self.kernel)
+                .then(|| (padded - self.kernel) / self.stride + 1)
         };
         Some([side(self.input[0])?, side(self.input[1])?])
     }
@@ -174,12 +175,12 @@ impl Product {
         let at = |i: usize| (offset + (step * i) as isize) as usize;
         let xs = placed(offset, step, w, cols);
         let mut grid = vec![0.0f32; self.grid_len()];
+        if xs.is_empty() {
+            return grid;
+        }
         // Row by row, so that the grid row being written (`cols · channels` values) stays in cache.
         for y in placed(offset, step, h, rows) {
             let grid_row = &mut grid[at(y) * cols * c..][..cols * c];
-            if xs.is_empty() {
-                continue;
-            }
             for (channel, plane) in planes.chunks(h * w).enumerate() {
                 let cells = grid_row[at(xs.start) * c + channel..].iter_mut().step_by(step * c);
                 cells.zip(&plane[y * w..][xs.clone()]).for_each(|(cell, &value)| *cell = value);
@@ -508,6 +509,7 @@ mod tests {
             ConvGeometry { channels_in: 1, channels_out: 1, input: [2, 2], kernel: 5, stride: 1, padding: 1 };
         assert_eq!(g.output(), None);
         assert_eq!(ConvGeometry { stride: 0, ..g }.output(), None);
+        assert_eq!(ConvGeometry { kernel: 0, ..g }.output(), None);
         assert_eq!(ConvGeometry { padding: 2, ..g }.output(), Some([2, 2]));
     }
 }

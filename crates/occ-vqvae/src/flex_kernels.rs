@@ -43,8 +43,8 @@ pub trait FlexKernels: Backend {
         epsilon: f64,
     ) -> FloatTensor<Self>;
 
-    /// An occupancy loss of `logits [N, P]` against 0/1 `labels [N, P]`, `[1]` (see
-    /// [`OccupancyLoss`], whose [`OccupancyLoss::code`] `loss` is).
+    /// An occupancy loss of `logits [N, P]` against 0/1 `labels [N, P]`, `[1]`; `loss` is an
+    /// [`OccupancyLoss`]'s code.
     fn kernel_occupancy_loss(
         logits: FloatTensor<Self>,
         labels: FloatTensor<Self>,
@@ -353,7 +353,7 @@ pub fn norm_silu(
 }
 
 /// `loss` of `logits [N, P]` against 0/1 `labels [N, P]` (`N, P > 0`), `[1]`: on a `flex` device
-/// in `f32`, with labels that need no gradient, [`loss_kernel`] (the gradient computed with the
+/// in `f32`, with labels outside the autodiff graph, [`loss_kernel`] (the gradient computed with the
 /// value); elsewhere `composed`, the same loss in burn's operations.
 pub fn occupancy_loss(
     logits: Tensor<2>,
@@ -362,7 +362,7 @@ pub fn occupancy_loss(
     composed: impl FnOnce(Tensor<2>, Tensor<2>) -> Tensor<1>,
 ) -> Tensor<1> {
     let dtypes = [logits.dtype(), labels.dtype(), DType::F32];
-    if !on_flex(logits.device(), dtypes) || labels.is_require_grad() {
+    if !on_flex(logits.device(), dtypes) || labels.is_tracked() {
         return composed(logits, labels);
     }
     Tensor::from_dispatch(<Dispatch as FlexKernels>::kernel_occupancy_loss(

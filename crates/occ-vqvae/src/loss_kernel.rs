@@ -2,7 +2,9 @@
 //! gradient with respect to the logits in one pass (rows in parallel), where burn composes each
 //! from several operations on one thread and sorts the Lovász errors with their indices. The
 //! formulas are [`loss`](crate::loss)'s; the gradients are those burn's autodiff gives there
-//! (`relu`'s is 0 at 0).
+//! (`relu`'s is 0 at 0), except between tied Lovász errors, which the two order differently (the
+//! loss does not depend on that order; here ties go by index). Partial sums are added in a fixed
+//! order, so the results do not depend on how rayon splits the work.
 
 use rayon::prelude::*;
 
@@ -13,7 +15,7 @@ pub fn bce_with_logits(logits: &[f32], targets: &[f32]) -> (f32, Vec<f32>) {
     let n = logits.len() as f32;
     let mut gradient = vec![0.0f32; logits.len()];
     const CHUNK: usize = 16 * 1024;
-    let sum: f64 = gradient
+    let sums: Vec<f64> = gradient
         .par_chunks_mut(CHUNK)
         .zip(logits.par_chunks(CHUNK).zip(targets.par_chunks(CHUNK)))
         .map(|(gradient, (logits, targets))| {
@@ -25,8 +27,8 @@ pub fn bce_with_logits(logits: &[f32], targets: &[f32]) -> (f32, Vec<f32>) {
             }
             sum
         })
-        .sum();
-    ((sum / n as f64) as f32, gradient)
+        .collect();
+    ((sums.iter().sum::<f64>() / n as f64) as f32, gradient)
 }
 
 /// The mean over `rows` rows (`logits`, `labels` `[rows, P]`, `P > 0`, labels 0/1) of each row's
@@ -40,14 +42,14 @@ pub fn lovasz_hinge_rows(logits: &[f32], labels: &[f32], rows: usize) -> (f32, V
     );
     let p = logits.len() / rows;
     let mut gradient = vec![0.0f32; logits.len()];
-    let sum: f64 = gradient
+    let losses: Vec<f64> = gradient
         .par_chunks_mut(p)
         .zip(logits.par_chunks(p).zip(labels.par_chunks(p)))
         .map(|(gradient, (logits, labels))| {
             let sign = |i: usize| 2.0 * labels[i] - 1.0;
             let mut order: Vec<(f32, u32)> =
                 logits.iter().enumerate().map(|(i, &x)| (1.0 - x * sign(i), i as u32)).collect();
-            order.par_sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
+            order.par_sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
             let positives = labels.iter().map(|&l| l as f64).sum::<f64>();
             let (mut seen_positive, mut seen_negative, mut previous, mut loss) =
                 (0.0f64, 0.0f64, 0.0f64, 0.0f64);
@@ -58,15 +60,16 @@ pub fn lovasz_hinge_rows(logits: &[f32], labels: &[f32], rows: usize) -> (f32, V
                 let jaccard = 1.0 - (positives - seen_positive) / (positives + seen_negative);
                 let g = jaccard - previous;
                 previous = jaccard;
-                if error > 0.0 {
+                // A NaN error makes the loss NaN, as burn's operations do.
+                if error > 0.0 || error.is_nan() {
                     loss += error as f64 * g;
                     gradient[i as usize] = (-g * sign(i as usize) as f64 / rows as f64) as f32;
                 }
             }
             loss
         })
-        .sum();
-    ((sum / rows as f64) as f32, gradient)
+        .collect();
+    ((losses.iter().sum::<f64>() / rows as f64) as f32, gradient)
 }
 
 #[cfg(test)]

@@ -70,8 +70,8 @@ impl Norm {
         (x.reshape([b, c, h * w]) * scale + shift).reshape([b, c, h, w])
     }
 
-    /// `silu(self.forward(x))`, `[B, C, H, W]` → `[B, C, H, W]`: one pass forwards and one
-    /// backwards on `flex` in `f32`, burn's operations elsewhere.
+    /// `silu(self.forward(x))`, `[B, C, H, W]` → `[B, C, H, W]`: the project's fused kernel on
+    /// `flex` in `f32`, burn's operations elsewhere.
     pub fn forward_silu(&self, x: Tensor<4>) -> Tensor<4> {
         let (gamma, beta) = (self.gamma.val(), self.beta.val());
         flex_kernels::norm_silu(x, gamma, beta, self.groups, self.epsilon, |x| {

@@ -1,5 +1,6 @@
 //! A CPU kernel in `f32` for `silu(group_norm(x))`, the pair every ResNet block of the VQ-VAE
-//! applies, forward and backward in one pass each over the activation, groups in parallel. burn
+//! applies, forward and backward, each group in parallel: the statistics in one pass over the
+//! group and the values in another (a third backwards for the group's sums). burn
 //! composes the pair from about a dozen operations, each a pass over the activation (and a fresh
 //! buffer) forwards and more backwards, one thread each: at the default VQ-VAE's shapes that was
 //! a third of the training step (`cargo bench --bench vqvae_step`).
@@ -29,8 +30,11 @@ impl NormShape {
 
     fn check(&self, x: &[f32], gamma: &[f32], beta: &[f32]) {
         assert!(
-            self.groups > 0 && self.plane > 0 && self.channels.is_multiple_of(self.groups),
-            "groups dividing the channels and a non-empty plane: {self:?}"
+            self.groups > 0
+                && self.channels > 0
+                && self.plane > 0
+                && self.channels.is_multiple_of(self.groups),
+            "channels, groups dividing them and a non-empty plane: {self:?}"
         );
         assert_eq!(x.len(), self.batch * self.channels * self.plane, "x is [B, C, H·W]");
         assert!(gamma.len() == self.channels && beta.len() == self.channels, "γ and β are [C]");
