@@ -307,16 +307,16 @@ impl Backward<Flex, 3> for NormSiluBackward {
     }
 }
 
-/// Whether every tensor lies on a `flex` device in `f32`, where the kernels run.
-fn on_flex(device: Device, dtypes: [DType; 3]) -> bool {
-    device.inner() == Device::flex() && dtypes == [DType::F32; 3]
+/// Whether the tensors lie on a `flex` device (`device`) and are all `f32`, where the kernels run.
+fn on_flex(device: Device, dtypes: &[DType]) -> bool {
+    device.inner() == Device::flex() && dtypes.iter().all(|&dtype| dtype == DType::F32)
 }
 
 /// `conv2d(x, weight) + bias` with stride and zero padding `[s, s]`, `[p, p]`: `x [B, C_in, H, W]`,
 /// `weight [C_out, C_in, k, k]`, `bias [C_out]` → `[B, C_out, H_out, W_out]`. On a `flex` device in
 /// `f32` it runs [`conv_kernel`] (and its backward pass); elsewhere burn's `conv2d`.
 pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, stride: usize, padding: usize) -> Tensor<4> {
-    if !on_flex(x.device(), [x.dtype(), weight.dtype(), bias.dtype()]) {
+    if !on_flex(x.device(), &[x.dtype(), weight.dtype(), bias.dtype()]) {
         let options = ConvOptions::new([stride, stride], [padding, padding], [1, 1], 1);
         return module::conv2d(x, weight, Some(bias), options);
     }
@@ -340,7 +340,7 @@ pub fn norm_silu(
     epsilon: f64,
     composed: impl FnOnce(Tensor<4>) -> Tensor<4>,
 ) -> Tensor<4> {
-    if !on_flex(x.device(), [x.dtype(), gamma.dtype(), beta.dtype()]) {
+    if !on_flex(x.device(), &[x.dtype(), gamma.dtype(), beta.dtype()]) {
         return composed(x);
     }
     Tensor::from_dispatch(<Dispatch as FlexKernels>::kernel_norm_silu(
@@ -361,8 +361,7 @@ pub fn occupancy_loss(
     loss: OccupancyLoss,
     composed: impl FnOnce(Tensor<2>, Tensor<2>) -> Tensor<1>,
 ) -> Tensor<1> {
-    let dtypes = [logits.dtype(), labels.dtype(), DType::F32];
-    if !on_flex(logits.device(), dtypes) || labels.is_tracked() {
+    if !on_flex(logits.device(), &[logits.dtype(), labels.dtype()]) || labels.is_tracked() {
         return composed(logits, labels);
     }
     Tensor::from_dispatch(<Dispatch as FlexKernels>::kernel_occupancy_loss(
