@@ -22,6 +22,8 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
+use crate::transpose::{Strided, transpose};
+
 /// A forward tile's output rows read at most about this many bytes of the input grid (at least
 /// one row).
 const TILE_BYTES: usize = 256 * 1024;
@@ -178,13 +180,11 @@ impl Product {
         if xs.is_empty() {
             return grid;
         }
-        // Row by row, so that the grid row being written (`cols · channels` values) stays in cache.
+        // Row by row: the row's `[channels, xs]` values transposed onto every `step`-th cell.
+        let shape = Strided { rows: c, cols: xs.len(), stride: h * w };
         for y in placed(offset, step, h, rows) {
             let grid_row = &mut grid[at(y) * cols * c..][..cols * c];
-            for (channel, plane) in planes.chunks(h * w).enumerate() {
-                let cells = grid_row[at(xs.start) * c + channel..].iter_mut().step_by(step * c);
-                cells.zip(&plane[y * w..][xs.clone()]).for_each(|(cell, &value)| *cell = value);
-            }
+            transpose(&planes[y * w + xs.start..], shape, &mut grid_row[at(xs.start) * c..], step * c, None);
         }
         grid
     }
@@ -244,17 +244,17 @@ fn placed(offset: isize, step: usize, n: usize, len: usize) -> Range<usize> {
 }
 
 /// A product's output `[positions, channels]` (`cols` positions per row) as planes
-/// `[channels, h, w]` plus `bias` per channel, keeping each row's first `w` positions.
-fn planes(wide: &[f32], [h, w]: [usize; 2], cols: usize, bias: &[f32], out: &mut [f32]) {
-    let channels = bias.len();
-    // Row by row, so that the row being read (`cols · channels` values) stays in cache.
+/// `[channels, h, w]` (plus `bias` per channel), keeping each row's first `w` positions.
+fn planes(
+    wide: &[f32],
+    [h, w]: [usize; 2],
+    [cols, channels]: [usize; 2],
+    bias: Option<&[f32]>,
+    out: &mut [f32],
+) {
+    let shape = Strided { rows: w, cols: channels, stride: channels };
     for y in 0..h {
-        let wide_row = &wide[y * cols * channels..][..cols * channels];
-        for (channel, &b) in bias.iter().enumerate() {
-            let line = &mut out[(channel * h + y) * w..][..w];
-            let values = wide_row[channel..].iter().step_by(channels);
-            line.iter_mut().zip(values).for_each(|(v, &value)| *v = value + b);
-        }
+        transpose(&wide[y * cols * channels..], shape, &mut out[y * w..], h * w, bias);
     }
 }
 
@@ -326,7 +326,7 @@ pub fn forward(geometry: &ConvGeometry, batch: usize, x: &[f32], weight: &[f32],
     let mut out = vec![0.0f32; batch * g.output_len()];
     out.par_chunks_mut(g.output_len())
         .zip(wide.par_chunks(row_len))
-        .for_each(|(out, wide)| planes(wide, [ho, wo], cols, bias, out));
+        .for_each(|(out, wide)| planes(wide, [ho, wo], [cols, c_out], Some(bias), out));
     out
 }
 
@@ -346,7 +346,6 @@ pub fn backward(
     let ([ho, wo], c_out, (k, p)) = (g.output_dims(), g.channels_out, (g.kernel, g.padding));
     let (product, transposed) = (g.forward_product(), g.input_gradient_product());
     let flipped = g.relayout(weight, ConvGeometry::burn_index, ConvGeometry::flipped_index);
-    let no_bias = vec![0.0f32; g.channels_in];
     let mut dx = vec![0.0f32; if input_gradient { batch * g.input_len() } else { 0 }];
     let dx_rows: Vec<&mut [f32]> = match input_gradient {
         true => dx.chunks_mut(g.input_len()).collect(),
@@ -372,7 +371,7 @@ pub fn backward(
                 let spread = transposed.scatter(dy, [ho, wo], g.stride, k as isize - 1 - p as isize);
                 let mut dx_wide = vec![0.0f32; transposed.positions() * g.channels_in];
                 transposed.forward(&spread, &flipped, 0..g.input[0], &mut dx_wide);
-                planes(&dx_wide, g.input, transposed.grid[1], &no_bias, dx);
+                planes(&dx_wide, g.input, [transposed.grid[1], g.channels_in], None, dx);
             }
             (dweight, dbias)
         })

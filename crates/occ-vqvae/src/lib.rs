@@ -13,3 +13,5 @@ pub mod norm;
 pub mod norm_kernel;
 pub mod pretrain;
 pub mod quantizer;
+pub mod transpose;
+pub mod vector_math;

@@ -9,7 +9,10 @@
 //! (clamped at 0, as [`Norm`](crate::norm::Norm) computes it) and `x̂ = (x − μ) / √(σ² + ε)`;
 //! `a = γ_c · x̂ + β_c`; `y = a · sigmoid(a)`.
 
+use multiversion::multiversion;
 use rayon::prelude::*;
+
+use crate::vector_math::sigmoid;
 
 /// The layout of one normalisation: `x [batch, channels, plane]`, `groups` dividing `channels`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,8 +45,7 @@ impl NormShape {
 
     /// `(μ, 1 / √(σ² + ε))` of one group's values.
     fn statistics(&self, group: &[f32]) -> (f32, f32) {
-        let (sum, squares) =
-            group.iter().fold((0.0f64, 0.0f64), |(s, q), &v| (s + v as f64, q + v as f64 * v as f64));
+        let (sum, squares) = sums(group);
         let n = group.len() as f64;
         let mean = sum / n;
         let variance = (squares / n - mean * mean).max(0.0);
@@ -51,8 +53,101 @@ impl NormShape {
     }
 }
 
-fn sigmoid(a: f32) -> f32 {
-    1.0 / (1.0 + (-a).exp())
+/// Lanes of the inner loops' partial sums (added in a fixed order afterwards).
+const LANES: usize = 8;
+/// Elements whose `f32` partial sums the loops add into their `f64` totals at once.
+const BLOCK: usize = 32 * LANES;
+
+/// `(Σ v, Σ v²)`: `f32` lanes over a block, added into `f64` totals per block.
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn sums(values: &[f32]) -> (f64, f64) {
+    let (mut sum, mut squares) = ([0.0f64; LANES], [0.0f64; LANES]);
+    let blocks = values.chunks_exact(BLOCK);
+    let rest = blocks.remainder();
+    for block in blocks {
+        let (mut block_sum, mut block_squares) = ([0.0f32; LANES], [0.0f32; LANES]);
+        for chunk in block.chunks_exact(LANES) {
+            for lane in 0..LANES {
+                block_sum[lane] += chunk[lane];
+                block_squares[lane] += chunk[lane] * chunk[lane];
+            }
+        }
+        for lane in 0..LANES {
+            sum[lane] += block_sum[lane] as f64;
+            squares[lane] += block_squares[lane] as f64;
+        }
+    }
+    let (mut sum, mut squares) = (sum.iter().sum::<f64>(), squares.iter().sum::<f64>());
+    for &v in rest {
+        sum += v as f64;
+        squares += v as f64 * v as f64;
+    }
+    (sum, squares)
+}
+
+/// `y = silu(scale · x + shift)` over one channel's plane.
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn affine_silu(y: &mut [f32], x: &[f32], scale: f32, shift: f32) {
+    for (y, &x) in y.iter_mut().zip(x) {
+        let a = x * scale + shift;
+        *y = a * sigmoid(a);
+    }
+}
+
+/// One channel's plane of the backward pass: with `x̂ = (x − μ) · inv_std`, `a = γ · x̂ + β` and
+/// `da = dy · silu'(a)`, writes `dx̂ = γ · da` and returns `(Σ da · x̂, Σ da)`.
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn affine_silu_backward(
+    dxhat: &mut [f32],
+    x: &[f32],
+    dy: &[f32],
+    [mean, inv_std, gamma, beta]: [f32; 4],
+) -> (f64, f64) {
+    let element = |x: f32, dy: f32| {
+        let xhat = (x - mean) * inv_std;
+        let a = gamma * xhat + beta;
+        let s = sigmoid(a);
+        (xhat, dy * s * (1.0 + a * (1.0 - s)))
+    };
+    // `f32` lanes over a block, added into `f64` totals per block.
+    let (mut da_xhat, mut da_sum) = ([0.0f64; LANES], [0.0f64; LANES]);
+    let mut chunks = dxhat.chunks_exact_mut(BLOCK);
+    let (x_chunks, dy_chunks) = (x.chunks_exact(BLOCK), dy.chunks_exact(BLOCK));
+    let (x_rest, dy_rest) = (x_chunks.remainder(), dy_chunks.remainder());
+    for ((dxhat, x), dy) in chunks.by_ref().zip(x_chunks).zip(dy_chunks) {
+        let (mut block_xhat, mut block_sum) = ([0.0f32; LANES], [0.0f32; LANES]);
+        for ((dxhat, x), dy) in
+            dxhat.chunks_exact_mut(LANES).zip(x.chunks_exact(LANES)).zip(dy.chunks_exact(LANES))
+        {
+            for lane in 0..LANES {
+                let (xhat, da) = element(x[lane], dy[lane]);
+                block_xhat[lane] += da * xhat;
+                block_sum[lane] += da;
+                dxhat[lane] = gamma * da;
+            }
+        }
+        for lane in 0..LANES {
+            da_xhat[lane] += block_xhat[lane] as f64;
+            da_sum[lane] += block_sum[lane] as f64;
+        }
+    }
+    let (mut da_xhat, mut da_sum) = (da_xhat.iter().sum::<f64>(), da_sum.iter().sum::<f64>());
+    for ((dxhat, &x), &dy) in chunks.into_remainder().iter_mut().zip(x_rest).zip(dy_rest) {
+        let (xhat, da) = element(x, dy);
+        da_xhat += (da * xhat) as f64;
+        da_sum += da as f64;
+        *dxhat = gamma * da;
+    }
+    (da_xhat, da_sum)
+}
+
+/// `dx = inv_std · (dx̂ − mean(dx̂) − x̂ · mean(dx̂ · x̂))` over one group, in place.
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn group_backward(dx: &mut [f32], x: &[f32], [mean, inv_std, mean_dxhat, mean_dot]: [f32; 4]) {
+    for (dx, &x) in dx.iter_mut().zip(x) {
+        let xhat = (x - mean) * inv_std;
+        *dx = inv_std * (*dx - mean_dxhat - xhat * mean_dot);
+    }
 }
 
 /// `silu(group_norm(x))`, `[B, C, H·W]`.
@@ -66,10 +161,7 @@ pub fn forward(shape: &NormShape, x: &[f32], gamma: &[f32], beta: &[f32]) -> Vec
         for (channel, (y, x)) in y.chunks_mut(shape.plane).zip(x.chunks(shape.plane)).enumerate() {
             let scale = inv_std * gamma[first + channel];
             let shift = beta[first + channel] - mean * scale;
-            for (y, &x) in y.iter_mut().zip(x) {
-                let a = x * scale + shift;
-                *y = a * sigmoid(a);
-            }
+            affine_silu(y, x, scale, shift);
         }
     });
     y
@@ -102,26 +194,14 @@ pub fn backward(
             let channels = dx.chunks_mut(shape.plane).zip(x.chunks(shape.plane)).zip(dy.chunks(shape.plane));
             for (channel, ((dx, x), dy)) in channels.enumerate() {
                 let (g, b) = (gamma[first + channel], beta[first + channel]);
-                let (mut da_xhat, mut da_sum) = (0.0f64, 0.0f64);
-                for ((dx, &x), &dy) in dx.iter_mut().zip(x).zip(dy) {
-                    let xhat = (x - mean) * inv_std;
-                    let a = g * xhat + b;
-                    let s = sigmoid(a);
-                    let da = dy * s * (1.0 + a * (1.0 - s));
-                    da_xhat += (da * xhat) as f64;
-                    da_sum += da as f64;
-                    *dx = g * da;
-                }
+                let (da_xhat, da_sum) = affine_silu_backward(dx, x, dy, [mean, inv_std, g, b]);
                 per_channel[channel] = (da_xhat, da_sum);
                 sum += da_sum * g as f64;
                 dot += da_xhat * g as f64;
             }
             let n = x.len() as f64;
             let (mean_dxhat, mean_dot) = ((sum / n) as f32, (dot / n) as f32);
-            for (dx, &x) in dx.iter_mut().zip(x.iter()) {
-                let xhat = (x - mean) * inv_std;
-                *dx = inv_std * (*dx - mean_dxhat - xhat * mean_dot);
-            }
+            group_backward(dx, x, [mean, inv_std, mean_dxhat, mean_dot]);
             per_channel
         })
         .collect();
@@ -164,7 +244,8 @@ mod tests {
 
     fn shapes() -> Vec<NormShape> {
         let s = |batch, channels, plane, groups| NormShape { batch, channels, plane, groups, epsilon: 1e-6 };
-        vec![s(2, 4, 6, 2), s(3, 6, 5, 3), s(1, 4, 7, 1), s(2, 3, 4, 3)]
+        // The last plane spans a backward block and a remainder.
+        vec![s(2, 4, 6, 2), s(3, 6, 5, 3), s(1, 4, 7, 1), s(2, 3, 4, 3), s(1, 2, BLOCK + LANES + 3, 2)]
     }
 
     fn as_f32(v: &[f64]) -> Vec<f32> {
