@@ -174,18 +174,26 @@ impl Product {
     /// `(offset + step · y, offset + step · x)`; values falling outside the grid are dropped.
     fn scatter(&self, planes: &[f32], [h, w]: [usize; 2], step: usize, offset: isize) -> Vec<f32> {
         let ([rows, cols], c) = (self.grid, self.channels);
-        let at = |i: usize| (offset + (step * i) as isize) as usize;
-        let xs = placed(offset, step, w, cols);
-        let mut grid = vec![0.0f32; self.grid_len()];
-        if xs.is_empty() {
-            return grid;
-        }
-        // Row by row: the row's `[channels, xs]` values transposed onto every `step`-th cell.
+        let (xs, ys) = (placed(offset, step, w, cols), placed(offset, step, h, rows));
+        let first_cell = (offset + (step * xs.start) as isize) as usize * c;
+        // The input row whose values grid row `r` holds, if any.
+        let source = |r: usize| {
+            let d = r as isize - offset;
+            (d >= 0 && d % step as isize == 0).then_some(d as usize / step).filter(|y| ys.contains(y))
+        };
+        // Row by row, each zeroed and filled while it is in cache: the row's `[channels, xs]`
+        // values transposed onto every `step`-th cell.
         let shape = Strided { rows: c, cols: xs.len(), stride: h * w };
-        for y in placed(offset, step, h, rows) {
-            let grid_row = &mut grid[at(y) * cols * c..][..cols * c];
-            transpose(&planes[y * w + xs.start..], shape, &mut grid_row[at(xs.start) * c..], step * c, None);
+        let mut grid = Vec::with_capacity(self.grid_len());
+        for r in 0..rows {
+            let start = grid.len();
+            grid.resize(start + cols * c, 0.0);
+            if let Some(y) = source(r).filter(|_| !xs.is_empty()) {
+                let cells = &mut grid[start + first_cell..];
+                transpose(&planes[y * w + xs.start..], shape, cells, step * c, None);
+            }
         }
+        grid.resize(self.grid_len(), 0.0);
         grid
     }
 

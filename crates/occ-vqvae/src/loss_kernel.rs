@@ -47,13 +47,12 @@ pub fn lovasz_hinge_rows(logits: &[f32], labels: &[f32], rows: usize) -> (f32, V
         .zip(logits.par_chunks(p).zip(labels.par_chunks(p)))
         .map(|(gradient, (logits, labels))| {
             let sign = |i: usize| 2.0 * labels[i] - 1.0;
-            let mut order: Vec<(f32, u32)> =
-                logits.iter().enumerate().map(|(i, &x)| (1.0 - x * sign(i), i as u32)).collect();
-            order.par_sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            let errors: Vec<f32> = logits.iter().enumerate().map(|(i, &x)| 1.0 - x * sign(i)).collect();
             let positives = labels.iter().map(|&l| l as f64).sum::<f64>();
             let (mut seen_positive, mut seen_negative, mut previous, mut loss) =
                 (0.0f64, 0.0f64, 0.0f64, 0.0f64);
-            for &(error, i) in &order {
+            for i in decreasing_order(&errors) {
+                let error = errors[i as usize];
                 let label = labels[i as usize] as f64;
                 seen_positive += label;
                 seen_negative += 1.0 - label;
@@ -70,6 +69,39 @@ pub fn lovasz_hinge_rows(logits: &[f32], labels: &[f32], rows: usize) -> (f32, V
         })
         .collect();
     ((losses.iter().sum::<f64>() / rows as f64) as f32, gradient)
+}
+
+/// The indices of `keys` by decreasing key in [`f32::total_cmp`]'s order, ties by increasing
+/// index: a stable least-significant-digit radix sort of the keys' bits, three passes of 11 bits
+/// (a few times faster than a comparison sort at the VQ-VAE's 153,600 values a row).
+fn decreasing_order(keys: &[f32]) -> Vec<u32> {
+    const BITS: usize = 11;
+    const BUCKETS: usize = 1 << BITS;
+    // Bits that order as `total_cmp` does (sign flipped, negatives' other bits flipped too),
+    // inverted for a decreasing order.
+    let decreasing = |v: f32| {
+        let bits = v.to_bits();
+        !(bits ^ (((bits as i32 >> 31) as u32) | 0x8000_0000))
+    };
+    let mut items: Vec<(u32, u32)> =
+        keys.iter().enumerate().map(|(i, &v)| (decreasing(v), i as u32)).collect();
+    let mut sorted = vec![(0u32, 0u32); items.len()];
+    for pass in 0..32usize.div_ceil(BITS) {
+        let digit = |key: u32| (key >> (pass * BITS)) as usize % BUCKETS;
+        let mut next = [0usize; BUCKETS];
+        items.iter().for_each(|&(key, _)| next[digit(key)] += 1);
+        let mut start = 0;
+        for slot in next.iter_mut() {
+            (*slot, start) = (start, start + *slot);
+        }
+        for &item in &items {
+            let bucket = &mut next[digit(item.0)];
+            sorted[*bucket] = item;
+            *bucket += 1;
+        }
+        std::mem::swap(&mut items, &mut sorted);
+    }
+    items.into_iter().map(|(_, index)| index).collect()
 }
 
 #[cfg(test)]
@@ -95,6 +127,17 @@ mod tests {
             2,
         );
         assert!((two - 0.75).abs() < 1e-6 && (halves[3] + 0.25).abs() < 1e-6, "{two} {halves:?}");
+    }
+
+    #[test]
+    fn the_radix_order_is_the_comparison_order() {
+        // Ties, both zeros, infinities, NaN, subnormals, and enough values for every digit.
+        let mut keys =
+            vec![0.5, -0.0, 0.0, 0.5, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 1e-40, -1e-40, -3.0];
+        keys.extend((0..5000).map(|i| ((i * 7919 % 1013) as f32 - 500.0) * 0.37));
+        let mut expected: Vec<u32> = (0..keys.len() as u32).collect();
+        expected.sort_by(|&a, &b| keys[b as usize].total_cmp(&keys[a as usize]).then(a.cmp(&b)));
+        assert_eq!(decreasing_order(&keys), expected);
     }
 
     #[test]
