@@ -78,6 +78,7 @@ fn frame(side: usize, patch: usize, seed: usize, device: &Device) -> Visual {
 }
 
 fn plan(c: &mut Criterion) {
+    model::allocator::keep_freed_memory();
     let device = Device::flex();
     let vqvae = VqVaeConfig {
         channels: 16,
