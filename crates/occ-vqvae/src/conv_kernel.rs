@@ -22,6 +22,7 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
+use crate::scratch::Scratch;
 use crate::transpose::{Strided, transpose};
 
 /// A forward tile's output rows read at most about this many bytes of the input grid (at least
@@ -172,28 +173,38 @@ impl Product {
 
     /// `planes [channels, h, w]` on a zero grid, channels-last: value `(y, x)` at grid cell
     /// `(offset + step · y, offset + step · x)`; values falling outside the grid are dropped.
-    fn scatter(&self, planes: &[f32], [h, w]: [usize; 2], step: usize, offset: isize) -> Vec<f32> {
+    fn scatter(&self, planes: &[f32], [h, w]: [usize; 2], step: usize, offset: isize) -> Scratch {
         let ([rows, cols], c) = (self.grid, self.channels);
         let (xs, ys) = (placed(offset, step, w, cols), placed(offset, step, h, rows));
         let first_cell = (offset + (step * xs.start) as isize) as usize * c;
+        // The cells a row's values fill: from `first_cell`, every `step`-th cell.
+        let filled = first_cell..first_cell + ((xs.len().max(1) - 1) * step + 1) * c;
         // The input row whose values grid row `r` holds, if any.
         let source = |r: usize| {
             let d = r as isize - offset;
-            (d >= 0 && d % step as isize == 0).then_some(d as usize / step).filter(|y| ys.contains(y))
+            (d >= 0 && d % step as isize == 0 && !xs.is_empty())
+                .then_some(d as usize / step)
+                .filter(|y| ys.contains(y))
         };
-        // Row by row, each zeroed and filled while it is in cache: the row's `[channels, xs]`
-        // values transposed onto every `step`-th cell.
+        // Row by row, zeroed where no value lands and filled while it is in cache: the row's
+        // `[channels, xs]` values transposed onto every `step`-th cell.
         let shape = Strided { rows: c, cols: xs.len(), stride: h * w };
-        let mut grid = Vec::with_capacity(self.grid_len());
-        for r in 0..rows {
-            let start = grid.len();
-            grid.resize(start + cols * c, 0.0);
-            if let Some(y) = source(r).filter(|_| !xs.is_empty()) {
-                let cells = &mut grid[start + first_cell..];
-                transpose(&planes[y * w + xs.start..], shape, cells, step * c, None);
+        let mut grid = Scratch::stale(self.grid_len());
+        for (r, row) in grid[..rows * cols * c].chunks_mut(cols * c).enumerate() {
+            let Some(y) = source(r) else {
+                row.fill(0.0);
+                continue;
+            };
+            match step {
+                1 => {
+                    row[..filled.start].fill(0.0);
+                    row[filled.end..].fill(0.0);
+                }
+                _ => row.fill(0.0),
             }
+            transpose(&planes[y * w + xs.start..], shape, &mut row[first_cell..], step * c, None);
         }
-        grid.resize(self.grid_len(), 0.0);
+        grid[rows * cols * c..].fill(0.0);
         grid
     }
 
@@ -318,10 +329,10 @@ pub fn forward(geometry: &ConvGeometry, batch: usize, x: &[f32], weight: &[f32],
     let (g, product) = (geometry, geometry.forward_product());
     let ([ho, wo], cols, c_out) = (g.output_dims(), product.grid[1], g.channels_out);
     let weight = g.relayout(weight, ConvGeometry::burn_index, ConvGeometry::forward_index);
-    let grids: Vec<Vec<f32>> =
+    let grids: Vec<Scratch> =
         x.par_chunks(g.input_len()).map(|x| product.scatter(x, g.input, 1, g.padding as isize)).collect();
     let (row_len, tile_rows) = (product.positions() * c_out, product.tile_rows());
-    let mut wide = vec![0.0f32; batch * row_len];
+    let mut wide = Scratch::stale(batch * row_len);
     wide.par_chunks_mut(row_len)
         .zip(grids.par_iter())
         .flat_map(|(row, grid)| {
@@ -368,16 +379,17 @@ pub fn backward(
         .map(|((dx, x), dy)| {
             let grid = product.scatter(x, g.input, 1, p as isize);
             let cols = product.grid[1];
-            let mut dy_wide = vec![0.0f32; c_out * product.positions()];
+            let mut dy_wide = Scratch::stale(c_out * product.positions());
             for (wide, line) in dy_wide.chunks_mut(cols).zip(dy.chunks(wo)) {
                 wide[..wo].copy_from_slice(line);
+                wide[wo..].fill(0.0);
             }
             let mut dweight = vec![0.0f32; g.weight_len()];
             product.weight_gradient(&grid, &dy_wide, &mut dweight);
             let dbias = dy.chunks(ho * wo).map(|plane| plane.iter().sum()).collect();
             if input_gradient {
                 let spread = transposed.scatter(dy, [ho, wo], g.stride, k as isize - 1 - p as isize);
-                let mut dx_wide = vec![0.0f32; transposed.positions() * g.channels_in];
+                let mut dx_wide = Scratch::stale(transposed.positions() * g.channels_in);
                 transposed.forward(&spread, &flipped, 0..g.input[0], &mut dx_wide);
                 planes(&dx_wide, g.input, [transposed.grid[1], g.channels_in], None, dx);
             }
@@ -432,6 +444,23 @@ mod tests {
         (0..n).map(|i| (((i * 37 + seed * 11) % 23) as f32 - 11.0) / 13.0).collect()
     }
 
+    /// Leaves NaN in every thread's scratch buffers, so that a value the kernel reads before
+    /// writing it makes the result NaN.
+    fn poison_scratch() {
+        let poison = || {
+            let buffers: Vec<Scratch> = (0..4)
+                .map(|i| {
+                    let mut buffer = Scratch::stale(1 << (10 + 2 * i));
+                    buffer.fill(f32::NAN);
+                    buffer
+                })
+                .collect();
+            drop(buffers);
+        };
+        rayon::broadcast(|_| poison());
+        poison();
+    }
+
     fn geometries() -> Vec<ConvGeometry> {
         let g = |channels_in, channels_out, input, kernel, stride, padding| ConvGeometry {
             channels_in,
@@ -462,6 +491,7 @@ mod tests {
     #[test]
     fn the_forward_pass_is_the_convolution() {
         for g in geometries() {
+            poison_scratch();
             let batch = 3;
             let x = values(batch * g.input_len(), 1);
             let weight = values(g.weight_len(), 2);
@@ -476,6 +506,7 @@ mod tests {
     #[test]
     fn the_gradients_match_finite_differences() {
         for g in geometries().into_iter().filter(|g| g.input_len() < 2000) {
+            poison_scratch();
             let batch = 2;
             let x = values(batch * g.input_len(), 4);
             let weight = values(g.weight_len(), 5);

@@ -13,5 +13,6 @@ pub mod norm;
 pub mod norm_kernel;
 pub mod pretrain;
 pub mod quantizer;
+pub mod scratch;
 pub mod transpose;
 pub mod vector_math;
