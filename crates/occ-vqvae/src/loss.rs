@@ -106,8 +106,8 @@ mod tests {
     fn the_kernels_equal_the_operations() {
         let device = Device::flex().autodiff();
         device.seed(3);
-        let logits = Tensor::<2>::random([3, 200], Distribution::Normal(0.0, 2.0), &device);
-        let labels = Tensor::<2>::random([3, 200], Distribution::Bernoulli(0.3), &device);
+        let logits = Tensor::<2>::random([3, 203], Distribution::Normal(0.0, 2.0), &device);
+        let labels = Tensor::<2>::random([3, 203], Distribution::Bernoulli(0.3), &device);
         type Losses = (fn(Tensor<2>, Tensor<2>) -> Tensor<1>, fn(Tensor<2>, Tensor<2>) -> Tensor<1>);
         let cases: [(&str, Losses); 2] = [
             ("bce", (|x, y| bce_with_logits(x, y), |x, y| bce_operations(x.flatten(0, 1), y.flatten(0, 1)))),

@@ -6,7 +6,10 @@
 //! loss does not depend on that order; here ties go by index). Partial sums are added in a fixed
 //! order, so the results do not depend on how rayon splits the work.
 
+use multiversion::multiversion;
 use rayon::prelude::*;
+
+use crate::vector_math::{exp, ln_1p_unit};
 
 /// `mean(softplus(x) − x·z)` over every element and its gradient `(sigmoid(x) − z) / n`;
 /// `logits` and `targets` of one length `n > 0`.
@@ -18,17 +21,48 @@ pub fn bce_with_logits(logits: &[f32], targets: &[f32]) -> (f32, Vec<f32>) {
     let sums: Vec<f64> = gradient
         .par_chunks_mut(CHUNK)
         .zip(logits.par_chunks(CHUNK).zip(targets.par_chunks(CHUNK)))
-        .map(|(gradient, (logits, targets))| {
-            let mut sum = 0.0f64;
-            for ((g, &x), &z) in gradient.iter_mut().zip(logits).zip(targets) {
-                let softplus = x.max(0.0) + (-x.abs()).exp().ln_1p();
-                sum += (softplus - x * z) as f64;
-                *g = (1.0 / (1.0 + (-x).exp()) - z) / n;
-            }
-            sum
-        })
+        .map(|(gradient, (logits, targets))| bce_chunk(gradient, logits, targets, n))
         .collect();
     ((sums.iter().sum::<f64>() / n as f64) as f32, gradient)
+}
+
+/// One chunk of [`bce_with_logits`]: writes the gradient, returns the sum of the losses. One
+/// `e^−|x|` serves both: `softplus(x) = max(x, 0) + ln(1 + e^−|x|)`, and `sigmoid(x)` is
+/// `1 / (1 + e^−|x|)` for `x ≥ 0`, `e^−|x| / (1 + e^−|x|)` below.
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn bce_chunk(gradient: &mut [f32], logits: &[f32], targets: &[f32], n: f32) -> f64 {
+    const LANES: usize = 8;
+    let element = |x: f32, z: f32| {
+        let e = exp(-x.abs());
+        let softplus = x.max(0.0) + ln_1p_unit(e);
+        let r = 1.0 / (1.0 + e);
+        let sigmoid = if x >= 0.0 { r } else { e * r };
+        (softplus - x * z, (sigmoid - z) / n)
+    };
+    // `f32` lanes per block of 256, added into an `f64` total.
+    let mut sum = 0.0f64;
+    let mut blocks = gradient.chunks_mut(32 * LANES);
+    for ((gradient, logits), targets) in
+        blocks.by_ref().zip(logits.chunks(32 * LANES)).zip(targets.chunks(32 * LANES))
+    {
+        let mut lanes = [0.0f32; LANES];
+        let done = gradient.len() / LANES * LANES;
+        let mut chunks = gradient.chunks_exact_mut(LANES);
+        for ((g, x), z) in chunks.by_ref().zip(logits.chunks_exact(LANES)).zip(targets.chunks_exact(LANES)) {
+            for lane in 0..LANES {
+                let (loss, slope) = element(x[lane], z[lane]);
+                lanes[lane] += loss;
+                g[lane] = slope;
+            }
+        }
+        for ((g, &x), &z) in chunks.into_remainder().iter_mut().zip(&logits[done..]).zip(&targets[done..]) {
+            let (loss, slope) = element(x, z);
+            sum += loss as f64;
+            *g = slope;
+        }
+        sum += lanes.iter().map(|&v| v as f64).sum::<f64>();
+    }
+    sum
 }
 
 /// The mean over `rows` rows (`logits`, `labels` `[rows, P]`, `P > 0`, labels 0/1) of each row's

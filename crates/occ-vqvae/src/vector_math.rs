@@ -32,6 +32,32 @@ pub fn exp(x: f32) -> f32 {
     if x.is_nan() { x } else { scaled }
 }
 
+/// `ln(1 + u)` for `0 ≤ u ≤ 1` to within 2 ulp (Cephes' `logf` on `1 + u = m · 2^e`,
+/// `√½ ≤ m < √2`, plus the rounding error of `1 + u`, `(u − (v − 1)) / v`, so that a small `u`
+/// keeps its digits).
+#[inline(always)]
+pub fn ln_1p_unit(u: f32) -> f32 {
+    const LN2_HIGH: f32 = 0.693_359_4;
+    const LN2_LOW: f32 = -2.121_944_4e-4;
+    let v = 1.0 + u;
+    let correction = (u - (v - 1.0)) / v;
+    let high = v > std::f32::consts::SQRT_2;
+    let (m, e) = if high { (v * 0.5, 1.0) } else { (v, 0.0) };
+    let f = m - 1.0;
+    let z = f * f;
+    let mut p = 7.037_683_6e-2;
+    p = p * f - 1.151_461_1e-1;
+    p = p * f + 1.167_699_9e-1;
+    p = p * f - 1.242_014_1e-1;
+    p = p * f + 1.424_932_3e-1;
+    p = p * f - 1.666_805_8e-1;
+    p = p * f + 2.000_071_4e-1;
+    p = p * f - 2.499_999_4e-1;
+    p = p * f + 0.333_333_3;
+    let y = f * z * p + e * LN2_LOW - 0.5 * z;
+    f + y + e * LN2_HIGH + correction
+}
+
 /// `1 / (1 + e^−x)`.
 #[inline(always)]
 pub fn sigmoid(x: f32) -> f32 {
@@ -53,6 +79,21 @@ mod tests {
         }
         assert!(worst <= 2.0, "worst error {worst} ulp");
         assert_eq!(exp(0.0), 1.0);
+    }
+
+    #[test]
+    fn ln_1p_is_within_two_ulp_on_the_unit_interval() {
+        let mut worst = 0.0f64;
+        let small = (0..200).map(|i| 1e-30f64 * 1.4f64.powi(i));
+        let uniform = (0..=200_000).map(|i| i as f64 / 200_000.0);
+        for u in small.chain(uniform).filter(|&u| u <= 1.0) {
+            let u = u as f32;
+            let (got, want) = (ln_1p_unit(u) as f64, (u as f64).ln_1p());
+            let ulp = (want as f32).next_up() as f64 - want as f32 as f64;
+            worst = worst.max((got - want).abs() / ulp);
+        }
+        assert!(worst <= 2.0, "worst error {worst} ulp");
+        assert_eq!(ln_1p_unit(0.0), 0.0);
     }
 
     #[test]
