@@ -99,7 +99,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    model::allocator::keep_freed_memory();
+    model::occ_vqvae::allocator::keep_freed_memory();
     let cli = Cli::parse();
     if let Command::ClosedLoop { backend, .. } | Command::OpenLoop { backend, .. } = &cli.command {
         backend.pin_default_device();

@@ -30,7 +30,7 @@ fn config() -> TextConfig {
 }
 
 fn decoder(c: &mut Criterion) {
-    model::allocator::keep_freed_memory();
+    model::occ_vqvae::allocator::keep_freed_memory();
     let seq = 256;
     let mut group = c.benchmark_group("qwen3vl_decoder_2b_2layers");
     group.sample_size(10);

@@ -78,7 +78,7 @@ fn frame(side: usize, patch: usize, seed: usize, device: &Device) -> Visual {
 }
 
 fn plan(c: &mut Criterion) {
-    model::allocator::keep_freed_memory();
+    model::occ_vqvae::allocator::keep_freed_memory();
     let device = Device::flex();
     let vqvae = VqVaeConfig {
         channels: 16,

@@ -2,7 +2,6 @@
 //! (`qwen3vl`), the vision-language model SPAN-Nav extends, and SPAN-Nav itself (`span_nav`). The occupancy VQ-VAE lives in
 //! `occ-vqvae` and is re-exported here.
 
-pub mod allocator;
 pub mod backend;
 pub mod qwen3vl;
 pub mod span_nav;

@@ -23,6 +23,7 @@ const CASES: [(usize, usize, usize, [usize; 2], usize); 5] = [
 ];
 
 fn forward_backward(c: &mut Criterion) {
+    occ_vqvae::allocator::keep_freed_memory();
     let mut group = c.benchmark_group("conv3x3");
     group.sample_size(10);
     let device = Device::flex().autodiff();

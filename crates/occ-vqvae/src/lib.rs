@@ -3,6 +3,7 @@
 //!
 //! Occupancy tensors are `[batch, Z, X, Y]` (height slices as channels), 1 = occupied.
 
+pub mod allocator;
 pub mod conv;
 pub mod conv_kernel;
 pub mod flex_kernels;

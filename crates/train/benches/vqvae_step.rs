@@ -13,7 +13,7 @@ use occ_vqvae::pretrain::{LossWeights, Pretrainer};
 use train::clip::clip_global_norm;
 
 fn train_step(c: &mut Criterion) {
-    model::allocator::keep_freed_memory();
+    occ_vqvae::allocator::keep_freed_memory();
     let mut group = c.benchmark_group("vqvae");
     group.sample_size(10);
     for backend in [BackendKind::Flex, BackendKind::Ndarray] {

@@ -75,7 +75,7 @@ struct RunCli {
 }
 
 fn main() -> ExitCode {
-    model::allocator::keep_freed_memory();
+    occ_vqvae::allocator::keep_freed_memory();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

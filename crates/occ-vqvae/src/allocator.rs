@@ -1,4 +1,5 @@
-//! The C allocator's settings for training on the CPU. Every training step allocates and frees
+//! The C allocator's settings for training on the CPU (the processes that run these kernels:
+//! `train`, `eval`, the benchmarks). Every training step allocates and frees
 //! activation and gradient buffers of megabytes. By default glibc's `malloc` gives such blocks back
 //! to the kernel when they are freed (`munmap`, or trimming the heap), so the next step's buffers
 //! are fresh pages: a page fault and the kernel zeroing each 4 KiB. In the default VQ-VAE's
