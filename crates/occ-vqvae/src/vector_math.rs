@@ -68,30 +68,32 @@ pub fn sigmoid(x: f32) -> f32 {
 mod tests {
     use super::*;
 
+    /// The largest error of `f` against `reference` (in `f64`) over `points`, in ulp of the
+    /// `f32` result.
+    fn worst_ulp(points: impl Iterator<Item = f64>, f: fn(f32) -> f32, reference: fn(f64) -> f64) -> f64 {
+        points
+            .map(|x| {
+                let x = x as f32;
+                let (got, want) = (f(x) as f64, reference(x as f64));
+                let ulp = (want as f32).next_up() as f64 - want as f32 as f64;
+                (got - want).abs() / ulp
+            })
+            .fold(0.0, f64::max)
+    }
+
     #[test]
     fn exp_is_within_two_ulp_of_the_double_precision_value() {
-        let mut worst = 0.0f64;
-        for i in 0..=200_000 {
-            let x = -87.3 + (88.3 + 87.3) * i as f64 / 200_000.0;
-            let (got, want) = (exp(x as f32) as f64, (x as f32 as f64).exp());
-            let ulp = (want as f32).next_up() as f64 - want as f32 as f64;
-            worst = worst.max((got - want).abs() / ulp);
-        }
+        let points = (0..=200_000).map(|i| -87.3 + (88.3 + 87.3) * i as f64 / 200_000.0);
+        let worst = worst_ulp(points, exp, f64::exp);
         assert!(worst <= 2.0, "worst error {worst} ulp");
         assert_eq!(exp(0.0), 1.0);
     }
 
     #[test]
     fn ln_1p_is_within_two_ulp_on_the_unit_interval() {
-        let mut worst = 0.0f64;
         let small = (0..200).map(|i| 1e-30f64 * 1.4f64.powi(i));
         let uniform = (0..=200_000).map(|i| i as f64 / 200_000.0);
-        for u in small.chain(uniform).filter(|&u| u <= 1.0) {
-            let u = u as f32;
-            let (got, want) = (ln_1p_unit(u) as f64, (u as f64).ln_1p());
-            let ulp = (want as f32).next_up() as f64 - want as f32 as f64;
-            worst = worst.max((got - want).abs() / ulp);
-        }
+        let worst = worst_ulp(small.chain(uniform).filter(|&u| u <= 1.0), ln_1p_unit, f64::ln_1p);
         assert!(worst <= 2.0, "worst error {worst} ulp");
         assert_eq!(ln_1p_unit(0.0), 0.0);
     }
