@@ -135,6 +135,13 @@ mod avx {
 mod tests {
     use super::*;
 
+    type Transpose = fn(&[f32], Strided, &mut [f32], usize, Option<&[f32]>);
+
+    /// What a CPU without AVX runs: every element by the scalar path.
+    fn scalar_only(src: &[f32], shape: Strided, dst: &mut [f32], dst_stride: usize, add: Option<&[f32]>) {
+        scalar(src, shape, dst, dst_stride, add, [0, 0])
+    }
+
     #[test]
     fn every_element_lands_at_its_transposed_place() {
         // Shapes with and without full blocks, strides wider than the rows.
@@ -144,16 +151,22 @@ mod tests {
             let shape = Strided { rows, cols, stride: src_stride };
             let src: Vec<f32> = (0..(rows - 1) * src_stride + cols).map(|v| v as f32).collect();
             let add: Vec<f32> = (0..cols).map(|j| 1000.0 * j as f32).collect();
-            for add in [None, Some(&add[..])] {
+            // The dispatching function (AVX blocks where the CPU has them) and the scalar path
+            // alone.
+            let ways: [(&str, Transpose); 2] = [("dispatched", transpose), ("scalar", scalar_only)];
+            for ((way, run), add) in ways.into_iter().flat_map(|way| [(way, None), (way, Some(&add[..]))]) {
                 let mut dst = vec![-1.0; (cols - 1) * dst_stride + rows];
-                transpose(&src, shape, &mut dst, dst_stride, add);
+                run(&src, shape, &mut dst, dst_stride, add);
                 for (index, &value) in dst.iter().enumerate() {
                     let (j, i) = (index / dst_stride, index % dst_stride);
                     let expected = match i < rows {
                         true => src[i * src_stride + j] + add.map_or(0.0, |add| add[j]),
                         false => -1.0,
                     };
-                    assert_eq!(value, expected, "{rows}×{cols} ({src_stride}, {dst_stride}) at ({i}, {j})");
+                    assert_eq!(
+                        value, expected,
+                        "{way}: {rows}×{cols} ({src_stride}, {dst_stride}) at ({i}, {j})"
+                    );
                 }
             }
         }
