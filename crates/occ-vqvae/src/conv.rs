@@ -8,7 +8,7 @@
 //! convolution is written here as `weight [1, C_out, C_in] @ x [B, C_in, H·W]`, so its forward
 //! pass and both gradients are matmuls on every backend; any other convolution on `flex` (in `f32`,
 //! with a bias) runs the project's implicit-GEMM kernel, whose gradients are matmuls too
-//! ([`flex_kernels`](crate::flex_kernels)); on other backends it goes to burn's `conv2d`.
+//! ([`cpu_kernels`](crate::cpu_kernels)); on other backends it goes to burn's `conv2d`.
 //! Parameters are those of `Conv2d` (`weight [C_out, C_in, k, k]`, `bias [C_out]`), drawn the same
 //! way and under the same names, so saved weights keep their paths.
 
@@ -19,7 +19,7 @@ use burn::prelude::*;
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
 
-use crate::flex_kernels;
+use crate::cpu_kernels;
 
 /// A `k × k` convolution with stride `s` and zero padding `p` on every side, with a bias.
 #[derive(Config, Debug)]
@@ -66,7 +66,7 @@ impl Conv {
         let [b, c, h, w] = x.dims();
         if k > 1 || s > 1 || p > 0 {
             return match bias {
-                Some(bias) => flex_kernels::conv2d(x, self.weight.val(), bias, s, p),
+                Some(bias) => cpu_kernels::conv2d(x, self.weight.val(), bias, s, p),
                 None => conv2d(x, self.weight.val(), None, ConvOptions::new([s, s], [p, p], [1, 1], 1)),
             };
         }

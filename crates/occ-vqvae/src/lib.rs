@@ -6,7 +6,7 @@
 pub mod allocator;
 pub mod conv;
 pub mod conv_kernel;
-pub mod flex_kernels;
+pub mod cpu_kernels;
 pub mod loss;
 pub mod loss_kernel;
 pub mod model;

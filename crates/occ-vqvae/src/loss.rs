@@ -6,7 +6,7 @@
 use burn::prelude::*;
 use burn::tensor::activation;
 
-use crate::flex_kernels::{OccupancyLoss, occupancy_loss};
+use crate::cpu_kernels::{OccupancyLoss, occupancy_loss};
 
 /// Binary cross-entropy with logits, mean over every element:
 /// `mean(softplus(x) − x·z)` (= `max(x, 0) − x·z + log(1 + exp(−|x|))`), stable for any logit and

@@ -12,7 +12,7 @@ use burn::nn::GroupNormConfig;
 use burn::prelude::*;
 use burn::tensor::activation;
 
-use crate::flex_kernels;
+use crate::cpu_kernels;
 
 /// `G` groups over `C` channels; `ε` inside the square root.
 #[derive(Config, Debug)]
@@ -74,7 +74,7 @@ impl Norm {
     /// `flex` in `f32`, burn's operations elsewhere.
     pub fn forward_silu(&self, x: Tensor<4>) -> Tensor<4> {
         let (gamma, beta) = (self.gamma.val(), self.beta.val());
-        flex_kernels::norm_silu(x, gamma, beta, self.groups, self.epsilon, |x| {
+        cpu_kernels::norm_silu(x, gamma, beta, self.groups, self.epsilon, |x| {
             activation::silu(self.forward(x))
         })
     }

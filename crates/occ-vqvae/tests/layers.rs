@@ -1,6 +1,7 @@
 //! The model's own layers against burn's: `Conv` against `Conv2d` and `Norm` against `GroupNorm`,
-//! forward values and every gradient (input, weight, bias / γ, β), on odd sizes. (Off `flex`,
-//! `Conv` is burn's `conv2d`; CI's wgpu test compares a whole VQ-VAE step on both.)
+//! forward values and every gradient (input, weight, bias / γ, β), on odd sizes, on flex and on
+//! ndarray (both run the project's kernels). (On wgpu `Conv` is burn's `conv2d`; CI's wgpu test
+//! compares a whole VQ-VAE step on both.)
 
 use burn::module::Param;
 use burn::nn::conv::Conv2d;
@@ -9,6 +10,16 @@ use burn::prelude::*;
 use burn::tensor::{Distribution, Gradients, activation};
 use occ_vqvae::conv::ConvConfig;
 use occ_vqvae::norm::NormConfig;
+
+/// The autodiff devices the kernels run on: flex, and ndarray where this build has it.
+fn devices() -> Vec<Device> {
+    #[allow(unused_mut)]
+    let mut devices = vec![Device::flex().autodiff()];
+    #[cfg(feature = "ndarray")]
+    #[allow(deprecated)]
+    devices.push(Device::ndarray().autodiff());
+    devices
+}
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
@@ -55,9 +66,14 @@ fn assert_same_gradient<const D: usize>(what: &str, param: Tensor<D>, grads: &(G
 
 #[test]
 fn conv_equals_burn_conv2d_forward_and_gradients() {
-    let device = Device::flex().autodiff();
+    for device in devices() {
+        conv_against_conv2d(device);
+    }
+}
+
+fn conv_against_conv2d(device: Device) {
     // (C_in, C_out, k, stride, padding, H, W) at batch 2: the 1×1 matmul path and the project's
-    // kernel (`occ_vqvae::flex_kernels`) with and without padding, strided, a 5×5 kernel, and
+    // kernel (`occ_vqvae::cpu_kernels`) with and without padding, strided, a 5×5 kernel, and
     // more output rows than one of its tiles holds.
     let cases = [
         (5, 3, 1, 1, 0, 7, 5),
@@ -105,7 +121,12 @@ fn conv_equals_burn_conv2d_forward_and_gradients() {
 
 #[test]
 fn norm_equals_burn_group_norm_forward_and_gradients() {
-    let device = Device::flex().autodiff();
+    for device in devices() {
+        norm_against_group_norm(device);
+    }
+}
+
+fn norm_against_group_norm(device: Device) {
     // (groups, channels, H, W, input offset): the offset checks E[x²] − E[x]² away from zero mean.
     let cases = [(2, 8, 7, 5, 0.0), (4, 4, 3, 9, 0.0), (3, 6, 5, 5, 4.0)];
     for (i, (groups, c, h, w, offset)) in cases.into_iter().enumerate() {

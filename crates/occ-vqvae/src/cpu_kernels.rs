@@ -1,8 +1,11 @@
 //! The project's CPU kernels ([`conv_kernel`], [`norm_kernel`], [`loss_kernel`]) as burn
-//! operations on the `flex` backend, each with its own backward pass: a backend extension
-//! (`burn::backend::backend_extension`) implemented for `Flex` and `Autodiff<Flex>`. [`conv2d`],
-//! [`norm_silu`] and [`occupancy_loss`] send `f32` tensors on a `flex` device to them and everything
-//! else to burn's own operations.
+//! operations on the CPU backends, each with its own backward pass: a backend extension
+//! (`burn::backend::backend_extension`) implemented for every [`SliceBackend`] (`Flex`, and
+//! `NdArray` with this crate's `ndarray` feature) and for `Autodiff` over them. [`conv2d`],
+//! [`norm_silu`] and [`occupancy_loss`] send `f32` tensors on those devices to them and everything
+//! else (wgpu) to burn's own operations.
+
+use std::borrow::Cow;
 
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -11,7 +14,7 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, AutodiffBackend, Backend, Dispatch, Flex, TensorMetadata, backend_extension};
+use burn::backend::{Autodiff, AutodiffBackend, Backend, Dispatch, Flex, TensorMetadata};
 use burn::prelude::*;
 use burn::tensor::module;
 use burn::tensor::ops::ConvOptions;
@@ -21,35 +24,98 @@ use crate::conv_kernel::{self, ConvGeometry};
 use crate::loss_kernel;
 use crate::norm_kernel::{self, NormShape};
 
-#[backend_extension(Flex, Autodiff)]
-pub trait FlexKernels: Backend {
-    /// A square-kernel convolution with a bias: `x [B, C_in, H, W]`, `weight [C_out, C_in, k, k]`,
-    /// `bias [C_out]`, stride and zero padding the same along both axes.
-    fn kernel_conv2d(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-        stride: usize,
-        padding: usize,
-    ) -> FloatTensor<Self>;
+/// A CPU backend whose `f32` tensors the kernels read and write as slices in row-major order.
+pub trait SliceBackend: Backend {
+    /// An `f32` tensor's values, borrowed when the tensor is contiguous, copied otherwise.
+    fn values(tensor: &FloatTensor<Self>) -> Cow<'_, [f32]>;
 
-    /// `silu(group_norm(x))` with `groups` groups, `ε = epsilon`: `x [B, C, H, W]`, `gamma` and
-    /// `beta` `[C]`.
-    fn kernel_norm_silu(
-        x: FloatTensor<Self>,
-        gamma: FloatTensor<Self>,
-        beta: FloatTensor<Self>,
-        groups: usize,
-        epsilon: f64,
-    ) -> FloatTensor<Self>;
+    /// A tensor of `values`.
+    fn tensor(values: Vec<f32>, shape: Shape) -> FloatTensor<Self>;
+}
 
-    /// An occupancy loss of `logits [N, P]` against 0/1 `labels [N, P]`, `[1]`; `loss` is an
-    /// [`OccupancyLoss`]'s code.
-    fn kernel_occupancy_loss(
-        logits: FloatTensor<Self>,
-        labels: FloatTensor<Self>,
-        loss: usize,
-    ) -> FloatTensor<Self>;
+impl SliceBackend for Flex {
+    fn values(tensor: &FlexTensor) -> Cow<'_, [f32]> {
+        match tensor.as_slice::<f32>() {
+            Some(values) => Cow::Borrowed(values),
+            None => Cow::Owned(tensor.to_contiguous().as_slice::<f32>().expect("an f32 tensor").to_vec()),
+        }
+    }
+
+    fn tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
+        FlexTensor::from_data(TensorData::new(values, shape))
+    }
+}
+
+/// burn's ndarray backend (deprecated in favour of flex, still run by CI and by users).
+#[cfg(feature = "ndarray")]
+#[allow(deprecated)]
+mod ndarray_slices {
+    use std::borrow::Cow;
+
+    use burn::backend::ndarray::NdArrayTensor;
+    use burn::backend::{NdArray, TensorMetadata};
+    use burn::prelude::Shape;
+    use burn::tensor::TensorData;
+
+    use super::SliceBackend;
+
+    impl SliceBackend for NdArray {
+        fn values(tensor: &NdArrayTensor) -> Cow<'_, [f32]> {
+            let NdArrayTensor::F32(storage) = tensor else {
+                panic!("an f32 tensor, got {:?}", tensor.dtype())
+            };
+            let view = storage.view();
+            match view.to_slice() {
+                Some(values) => Cow::Borrowed(values),
+                None => Cow::Owned(view.iter().copied().collect()),
+            }
+        }
+
+        fn tensor(values: Vec<f32>, shape: Shape) -> NdArrayTensor {
+            NdArrayTensor::from_data(TensorData::new(values, shape))
+        }
+    }
+}
+
+pub use extension::CpuKernels;
+
+/// The extension trait, apart because the routing the macro generates names `NdArray`, which burn
+/// marks deprecated.
+#[allow(deprecated)]
+mod extension {
+    use burn::backend::tensor::FloatTensor;
+    use burn::backend::{Backend, backend_extension};
+
+    #[backend_extension(Flex, NdArray: cfg(feature = "ndarray"), Autodiff)]
+    pub trait CpuKernels: Backend {
+        /// A square-kernel convolution with a bias: `x [B, C_in, H, W]`, `weight [C_out, C_in, k, k]`,
+        /// `bias [C_out]`, stride and zero padding the same along both axes.
+        fn kernel_conv2d(
+            x: FloatTensor<Self>,
+            weight: FloatTensor<Self>,
+            bias: FloatTensor<Self>,
+            stride: usize,
+            padding: usize,
+        ) -> FloatTensor<Self>;
+
+        /// `silu(group_norm(x))` with `groups` groups, `ε = epsilon`: `x [B, C, H, W]`, `gamma` and
+        /// `beta` `[C]`.
+        fn kernel_norm_silu(
+            x: FloatTensor<Self>,
+            gamma: FloatTensor<Self>,
+            beta: FloatTensor<Self>,
+            groups: usize,
+            epsilon: f64,
+        ) -> FloatTensor<Self>;
+
+        /// An occupancy loss of `logits [N, P]` against 0/1 `labels [N, P]`, `[1]`; `loss` is an
+        /// [`OccupancyLoss`]'s code.
+        fn kernel_occupancy_loss(
+            logits: FloatTensor<Self>,
+            labels: FloatTensor<Self>,
+            loss: usize,
+        ) -> FloatTensor<Self>;
+    }
 }
 
 /// The losses of [`loss_kernel`].
@@ -80,15 +146,17 @@ impl OccupancyLoss {
     }
 }
 
-/// An occupancy loss of `logits` against `labels` (`[N, P]` flex tensors) and its gradient
-/// `[N, P]`.
-fn occupancy_loss_kernel(logits: FlexTensor, labels: FlexTensor, loss: usize) -> (FlexTensor, FlexTensor) {
-    let (logits, labels) = (contiguous(logits), contiguous(labels));
+/// An occupancy loss of `logits` against `labels` (`[N, P]`) and its gradient `[N, P]`.
+fn occupancy_loss_kernel<B: SliceBackend>(
+    logits: FloatTensor<B>,
+    labels: FloatTensor<B>,
+    loss: usize,
+) -> (FloatTensor<B>, FloatTensor<B>) {
     let shape = logits.shape();
     assert!(shape.len() == 2 && labels.shape() == shape, "logits and labels [N, P] of one shape");
     let (value, gradient) =
-        OccupancyLoss::from_code(loss).value_and_gradient(values(&logits), values(&labels), shape[0]);
-    (flex_tensor(vec![value], [1]), flex_tensor(gradient, shape))
+        OccupancyLoss::from_code(loss).value_and_gradient(&B::values(&logits), &B::values(&labels), shape[0]);
+    (B::tensor(vec![value], [1].into()), B::tensor(gradient, shape))
 }
 
 /// The geometry and batch size of a convolution of `x` by `weight`.
@@ -108,21 +176,7 @@ fn geometry(x: &[usize], weight: &[usize], stride: usize, padding: usize) -> (Co
     (geometry, x[0])
 }
 
-/// `tensor` as a contiguous `f32` tensor, copied only when it is not one already (the callers
-/// only pass `f32` tensors).
-fn contiguous(tensor: FlexTensor) -> FlexTensor {
-    if tensor.as_slice::<f32>().is_some() { tensor } else { tensor.to_contiguous() }
-}
-
-fn values(tensor: &FlexTensor) -> &[f32] {
-    tensor.as_slice::<f32>().expect("a contiguous f32 tensor")
-}
-
-fn flex_tensor(values: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(values, shape.into()))
-}
-
-impl FlexKernels for Flex {
+impl<B: SliceBackend> CpuKernels for B {
     fn kernel_conv2d(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -130,11 +184,11 @@ impl FlexKernels for Flex {
         stride: usize,
         padding: usize,
     ) -> FloatTensor<Self> {
-        let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
         let (geometry, batch) = geometry(&x.shape(), &weight.shape(), stride, padding);
         let [height, width] = geometry.output().expect("a convolution with an output");
-        let out = conv_kernel::forward(&geometry, batch, values(&x), values(&weight), values(&bias));
-        flex_tensor(out, [batch, geometry.channels_out, height, width])
+        let out =
+            conv_kernel::forward(&geometry, batch, &B::values(&x), &B::values(&weight), &B::values(&bias));
+        B::tensor(out, [batch, geometry.channels_out, height, width].into())
     }
 
     fn kernel_norm_silu(
@@ -144,10 +198,9 @@ impl FlexKernels for Flex {
         groups: usize,
         epsilon: f64,
     ) -> FloatTensor<Self> {
-        let (x, gamma, beta) = (contiguous(x), contiguous(gamma), contiguous(beta));
         let shape = norm_shape(&x.shape(), groups, epsilon);
-        let y = norm_kernel::forward(&shape, values(&x), values(&gamma), values(&beta));
-        flex_tensor(y, x.shape())
+        let y = norm_kernel::forward(&shape, &B::values(&x), &B::values(&gamma), &B::values(&beta));
+        B::tensor(y, x.shape())
     }
 
     fn kernel_occupancy_loss(
@@ -155,7 +208,7 @@ impl FlexKernels for Flex {
         labels: FloatTensor<Self>,
         loss: usize,
     ) -> FloatTensor<Self> {
-        occupancy_loss_kernel(logits, labels, loss).0
+        occupancy_loss_kernel::<B>(logits, labels, loss).0
     }
 }
 
@@ -169,38 +222,38 @@ fn norm_shape(x: &[usize], groups: usize, epsilon: f64) -> NormShape {
 #[derive(Debug)]
 struct KernelConvBackward;
 
-impl Backward<Flex, 3> for KernelConvBackward {
+impl<B: SliceBackend> Backward<B, 3> for KernelConvBackward {
     type State = (NodeId, NodeId, usize, usize);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
         let [node_x, node_weight, node_bias] = ops.parents;
-        let dy = contiguous(grads.consume::<Flex>(&ops.node));
+        let dy = grads.consume::<B>(&ops.node);
         let (x_state, weight_state, stride, padding) = ops.state;
-        let x = contiguous(checkpointer.retrieve_node_output::<FlexTensor>(x_state));
-        let weight = contiguous(checkpointer.retrieve_node_output::<FlexTensor>(weight_state));
+        let x = checkpointer.retrieve_node_output::<FloatTensor<B>>(x_state);
+        let weight = checkpointer.retrieve_node_output::<FloatTensor<B>>(weight_state);
         let (x_shape, weight_shape) = (x.shape(), weight.shape());
         let (geometry, batch) = geometry(&x_shape, &weight_shape, stride, padding);
         let (dx, dweight, dbias) = conv_kernel::backward(
             &geometry,
             batch,
-            values(&x),
-            values(&weight),
-            values(&dy),
+            &B::values(&x),
+            &B::values(&weight),
+            &B::values(&dy),
             node_x.is_some(),
         );
         if let (Some(node), Some(dx)) = (node_x, dx) {
-            grads.register::<Flex>(node.id, flex_tensor(dx, x_shape));
+            grads.register::<B>(node.id, B::tensor(dx, x_shape));
         }
         if let Some(node) = node_weight {
-            grads.register::<Flex>(node.id, flex_tensor(dweight, weight_shape));
+            grads.register::<B>(node.id, B::tensor(dweight, weight_shape));
         }
         if let Some(node) = node_bias {
-            grads.register::<Flex>(node.id, flex_tensor(dbias, [geometry.channels_out]));
+            grads.register::<B>(node.id, B::tensor(dbias, [geometry.channels_out].into()));
         }
     }
 }
 
-impl<C: CheckpointStrategy> FlexKernels for Autodiff<Flex, C> {
+impl<B: SliceBackend, C: CheckpointStrategy> CpuKernels for Autodiff<B, C> {
     fn kernel_conv2d(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -213,7 +266,7 @@ impl<C: CheckpointStrategy> FlexKernels for Autodiff<Flex, C> {
             .compute_bound()
             .stateful();
         let forward = |x, weight, bias| {
-            Flex::kernel_conv2d(Self::inner(x), Self::inner(weight), Self::inner(bias), stride, padding)
+            B::kernel_conv2d(Self::inner(x), Self::inner(weight), Self::inner(bias), stride, padding)
         };
         match prepared {
             OpsKind::Tracked(mut prep) => {
@@ -234,7 +287,7 @@ impl<C: CheckpointStrategy> FlexKernels for Autodiff<Flex, C> {
         let prepared =
             NormSiluBackward.prepare::<C>([x.node(), gamma.node(), beta.node()]).compute_bound().stateful();
         let forward = |x, gamma, beta| {
-            Flex::kernel_norm_silu(Self::inner(x), Self::inner(gamma), Self::inner(beta), groups, epsilon)
+            B::kernel_norm_silu(Self::inner(x), Self::inner(gamma), Self::inner(beta), groups, epsilon)
         };
         match prepared {
             OpsKind::Tracked(mut prep) => {
@@ -254,11 +307,11 @@ impl<C: CheckpointStrategy> FlexKernels for Autodiff<Flex, C> {
         let labels = Self::inner(labels);
         match OccupancyLossBackward.prepare::<C>([logits.node()]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
-                let (value, gradient) = occupancy_loss_kernel(Self::inner(logits), labels, loss);
+                let (value, gradient) = occupancy_loss_kernel::<B>(Self::inner(logits), labels, loss);
                 prep.finish(gradient, value)
             }
             OpsKind::UnTracked(prep) => {
-                prep.finish(Flex::kernel_occupancy_loss(Self::inner(logits), labels, loss))
+                prep.finish(B::kernel_occupancy_loss(Self::inner(logits), labels, loss))
             }
         }
     }
@@ -268,15 +321,15 @@ impl<C: CheckpointStrategy> FlexKernels for Autodiff<Flex, C> {
 #[derive(Debug)]
 struct OccupancyLossBackward;
 
-impl Backward<Flex, 1> for OccupancyLossBackward {
-    type State = FlexTensor;
+impl<B: SliceBackend> Backward<B, 1> for OccupancyLossBackward {
+    type State = FloatTensor<B>;
 
     fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let upstream = contiguous(grads.consume::<Flex>(&ops.node));
+        let upstream = grads.consume::<B>(&ops.node);
         let [Some(node)] = ops.parents else { return };
-        let (scale, gradient) = (values(&upstream)[0], contiguous(ops.state));
-        let scaled = values(&gradient).iter().map(|g| g * scale).collect();
-        grads.register::<Flex>(node.id, flex_tensor(scaled, gradient.shape()));
+        let scale = B::values(&upstream)[0];
+        let scaled = B::values(&ops.state).iter().map(|g| g * scale).collect();
+        grads.register::<B>(node.id, B::tensor(scaled, ops.state.shape()));
     }
 }
 
@@ -284,43 +337,54 @@ impl Backward<Flex, 1> for OccupancyLossBackward {
 #[derive(Debug)]
 struct NormSiluBackward;
 
-impl Backward<Flex, 3> for NormSiluBackward {
+impl<B: SliceBackend> Backward<B, 3> for NormSiluBackward {
     type State = ([NodeId; 3], usize, f64);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
         let [node_x, node_gamma, node_beta] = ops.parents;
-        let dy = contiguous(grads.consume::<Flex>(&ops.node));
+        let dy = grads.consume::<B>(&ops.node);
         let (states, groups, epsilon) = ops.state;
-        let [x, gamma, beta] =
-            states.map(|state| contiguous(checkpointer.retrieve_node_output::<FlexTensor>(state)));
+        let [x, gamma, beta] = states.map(|state| checkpointer.retrieve_node_output::<FloatTensor<B>>(state));
         let (x_shape, channels) = (x.shape(), gamma.shape());
         let shape = norm_shape(&x_shape, groups, epsilon);
-        let (dx, dgamma, dbeta) =
-            norm_kernel::backward(&shape, values(&x), values(&gamma), values(&beta), values(&dy));
+        let (dx, dgamma, dbeta) = norm_kernel::backward(
+            &shape,
+            &B::values(&x),
+            &B::values(&gamma),
+            &B::values(&beta),
+            &B::values(&dy),
+        );
         for (node, gradient, shape) in
             [(node_x, dx, x_shape), (node_gamma, dgamma, channels.clone()), (node_beta, dbeta, channels)]
         {
             if let Some(node) = node {
-                grads.register::<Flex>(node.id, flex_tensor(gradient, shape));
+                grads.register::<B>(node.id, B::tensor(gradient, shape));
             }
         }
     }
 }
 
-/// Whether the tensors lie on a `flex` device (`device`) and are all `f32`, where the kernels run.
-fn on_flex(device: Device, dtypes: &[DType]) -> bool {
-    device.inner() == Device::flex() && dtypes.iter().all(|&dtype| dtype == DType::F32)
+/// Whether the tensors lie on a device of a [`SliceBackend`] (`device`) and are all `f32`, where
+/// the kernels run.
+fn on_kernel_backend(device: Device, dtypes: &[DType]) -> bool {
+    let inner = device.inner();
+    #[cfg(feature = "ndarray")]
+    #[allow(deprecated)]
+    let on_ndarray = inner == Device::ndarray();
+    #[cfg(not(feature = "ndarray"))]
+    let on_ndarray = false;
+    (inner == Device::flex() || on_ndarray) && dtypes.iter().all(|&dtype| dtype == DType::F32)
 }
 
 /// `conv2d(x, weight) + bias` with stride and zero padding `[s, s]`, `[p, p]`: `x [B, C_in, H, W]`,
-/// `weight [C_out, C_in, k, k]`, `bias [C_out]` → `[B, C_out, H_out, W_out]`. On a `flex` device in
+/// `weight [C_out, C_in, k, k]`, `bias [C_out]` → `[B, C_out, H_out, W_out]`. On a `flex` or `ndarray` device in
 /// `f32` it runs [`conv_kernel`] (and its backward pass); elsewhere burn's `conv2d`.
 pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, stride: usize, padding: usize) -> Tensor<4> {
-    if !on_flex(x.device(), &[x.dtype(), weight.dtype(), bias.dtype()]) {
+    if !on_kernel_backend(x.device(), &[x.dtype(), weight.dtype(), bias.dtype()]) {
         let options = ConvOptions::new([stride, stride], [padding, padding], [1, 1], 1);
         return module::conv2d(x, weight, Some(bias), options);
     }
-    Tensor::from_dispatch(<Dispatch as FlexKernels>::kernel_conv2d(
+    Tensor::from_dispatch(<Dispatch as CpuKernels>::kernel_conv2d(
         x.into_dispatch(),
         weight.into_dispatch(),
         bias.into_dispatch(),
@@ -330,7 +394,7 @@ pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, stride: usize, p
 }
 
 /// `silu(norm(x))` for a group normalisation whose per-channel `gamma`, `beta` and `ε` are given,
-/// `x [B, C, H, W]`: on a `flex` device in `f32` [`norm_kernel`] (and its backward pass), elsewhere
+/// `x [B, C, H, W]`: on a `flex` or `ndarray` device in `f32` [`norm_kernel`] (and its backward pass), elsewhere
 /// `composed`, the same function in burn's operations.
 pub fn norm_silu(
     x: Tensor<4>,
@@ -340,10 +404,10 @@ pub fn norm_silu(
     epsilon: f64,
     composed: impl FnOnce(Tensor<4>) -> Tensor<4>,
 ) -> Tensor<4> {
-    if !on_flex(x.device(), &[x.dtype(), gamma.dtype(), beta.dtype()]) {
+    if !on_kernel_backend(x.device(), &[x.dtype(), gamma.dtype(), beta.dtype()]) {
         return composed(x);
     }
-    Tensor::from_dispatch(<Dispatch as FlexKernels>::kernel_norm_silu(
+    Tensor::from_dispatch(<Dispatch as CpuKernels>::kernel_norm_silu(
         x.into_dispatch(),
         gamma.into_dispatch(),
         beta.into_dispatch(),
@@ -352,7 +416,7 @@ pub fn norm_silu(
     ))
 }
 
-/// `loss` of `logits [N, P]` against 0/1 `labels [N, P]` (`N, P > 0`), `[1]`: on a `flex` device
+/// `loss` of `logits [N, P]` against 0/1 `labels [N, P]` (`N, P > 0`), `[1]`: on a `flex` or `ndarray` device
 /// in `f32`, with labels outside the autodiff graph, [`loss_kernel`] (the gradient computed with the
 /// value); elsewhere `composed`, the same loss in burn's operations.
 pub fn occupancy_loss(
@@ -361,12 +425,30 @@ pub fn occupancy_loss(
     loss: OccupancyLoss,
     composed: impl FnOnce(Tensor<2>, Tensor<2>) -> Tensor<1>,
 ) -> Tensor<1> {
-    if !on_flex(logits.device(), &[logits.dtype(), labels.dtype()]) || labels.is_tracked() {
+    if !on_kernel_backend(logits.device(), &[logits.dtype(), labels.dtype()]) || labels.is_tracked() {
         return composed(logits, labels);
     }
-    Tensor::from_dispatch(<Dispatch as FlexKernels>::kernel_occupancy_loss(
+    Tensor::from_dispatch(<Dispatch as CpuKernels>::kernel_occupancy_loss(
         logits.into_dispatch(),
         labels.into_dispatch(),
         loss.code(),
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_kernels_run_on_the_cpu_backends_in_f32_only() {
+        let (f32s, mixed) = ([DType::F32, DType::F32], [DType::F32, DType::F16]);
+        assert!(on_kernel_backend(Device::flex(), &f32s));
+        assert!(on_kernel_backend(Device::flex().autodiff(), &f32s));
+        assert!(!on_kernel_backend(Device::flex(), &mixed));
+        #[cfg(feature = "ndarray")]
+        #[allow(deprecated)]
+        let ndarray = Device::ndarray().autodiff();
+        #[cfg(feature = "ndarray")]
+        assert!(on_kernel_backend(ndarray, &f32s));
+    }
 }
