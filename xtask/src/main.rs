@@ -302,30 +302,71 @@ fn target_dir() -> Result<PathBuf> {
     Ok(PathBuf::from(dir))
 }
 
+/// One benchmark's result: its id, the median in nanoseconds, the throughput as text.
+struct BenchResult {
+    id: String,
+    median_ns: f64,
+    throughput: String,
+}
+
+/// Criterion's id prefix of the VQ-VAE training step, one per CPU backend.
+const VQVAE_STEP: &str = "vqvae/train_step_batch8_";
+
 fn bench(args: &[String]) -> Result<()> {
     let started = std::time::SystemTime::now();
     let status = cargo().args(["bench", "--workspace", "--"]).args(args).status()?;
     if !status.success() {
         bail!("cargo bench failed ({status})");
     }
-    let root = target_dir()?.join("criterion");
     let mut rows = Vec::new();
-    collect_results(&root, started, &mut rows)?;
-    rows.sort();
+    collect_results(&target_dir()?.join("criterion"), started, &mut rows)?;
+    rows.sort_by(|a, b| a.id.cmp(&b.id));
     println!("\n{:<60} {:>14} {:>20}", "benchmark", "median", "throughput");
-    for (id, median, throughput) in rows {
-        println!("{id:<60} {median:>14} {throughput:>20}");
+    for row in &rows {
+        println!("{:<60} {:>14} {:>20}", row.id, format_duration(row.median_ns), row.throughput);
+    }
+    let steps: Vec<&BenchResult> = rows.iter().filter(|row| row.id.starts_with(VQVAE_STEP)).collect();
+    if !steps.is_empty() {
+        compare_with_pytorch(&steps)?;
+    }
+    Ok(())
+}
+
+/// Times the identical VQ-VAE step in PyTorch (`python3 scripts/vqvae_reference.py bench`, right
+/// after the Rust benchmarks) and prints each backend's step as a ratio to it; says why and skips
+/// it where python3 or torch is missing.
+fn compare_with_pytorch(steps: &[&BenchResult]) -> Result<()> {
+    let script = repo_root()?.join("scripts/vqvae_reference.py");
+    println!("\nthe same VQ-VAE step in PyTorch (python3 scripts/vqvae_reference.py bench):");
+    let output = match Command::new("python3").arg(&script).arg("bench").output() {
+        Ok(output) => output,
+        Err(e) => {
+            println!("  skipped: python3 cannot run ({e})");
+            return Ok(());
+        }
+    };
+    if !output.status.success() {
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        println!("  skipped: {}", stderr.lines().last().unwrap_or("the script failed"));
+        return Ok(());
+    }
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let line = stdout.lines().last().context("vqvae_reference.py bench printed nothing")?;
+    let report: Value =
+        serde_json::from_str(line).with_context(|| format!("vqvae_reference.py bench: not JSON: {line}"))?;
+    let pytorch_ms =
+        report["median_ms_per_step"].as_f64().context("vqvae_reference.py bench: no median_ms_per_step")?;
+    println!("  pytorch {}: {}", report["torch"].as_str().unwrap_or("?"), format_duration(pytorch_ms * 1e6));
+    for step in steps {
+        let backend = &step.id[VQVAE_STEP.len()..];
+        println!("  {backend}: {:.2}× PyTorch's step", step.median_ns / (pytorch_ms * 1e6));
     }
     Ok(())
 }
 
 /// Finds every `new/benchmark.json` under `dir` written since `since` (this run's results, not
 /// stale ones from benchmarks since renamed) and reads it with its `estimates.json`.
-fn collect_results(
-    dir: &Path,
-    since: std::time::SystemTime,
-    rows: &mut Vec<(String, String, String)>,
-) -> Result<()> {
+fn collect_results(dir: &Path, since: std::time::SystemTime, rows: &mut Vec<BenchResult>) -> Result<()> {
     let Ok(entries) = std::fs::read_dir(dir) else { return Ok(()) };
     for entry in entries {
         let path = entry?.path();
@@ -347,7 +388,7 @@ fn read_json(path: &Path) -> Result<Value> {
     serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
 }
 
-fn read_result(benchmark: &Path) -> Result<(String, String, String)> {
+fn read_result(benchmark: &Path) -> Result<BenchResult> {
     let meta = read_json(benchmark)?;
     let estimates = read_json(&benchmark.with_file_name("estimates.json"))?;
     let id = meta["full_id"].as_str().unwrap_or("?").to_owned();
@@ -361,7 +402,7 @@ fn read_result(benchmark: &Path) -> Result<(String, String, String)> {
         },
         _ => String::new(),
     };
-    Ok((id, format_duration(median_ns), throughput))
+    Ok(BenchResult { id, median_ns, throughput })
 }
 
 fn format_duration(ns: f64) -> String {
