@@ -342,6 +342,9 @@ pub fn forward(geometry: &ConvGeometry, batch: usize, x: &[f32], weight: &[f32],
             let first = tile * tile_rows;
             product.forward(grid, &weight, first..(first + tile_rows).min(ho), dst)
         });
+    // The grids were laid out on rayon's threads; they go back to those threads' pools, where the
+    // next convolution's grids are laid out.
+    grids.into_par_iter().for_each(drop);
     let mut out = vec![0.0f32; batch * g.output_len()];
     out.par_chunks_mut(g.output_len())
         .zip(wide.par_chunks(row_len))

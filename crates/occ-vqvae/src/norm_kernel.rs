@@ -43,13 +43,15 @@ impl NormShape {
         assert!(gamma.len() == self.channels && beta.len() == self.channels, "γ and β are [C]");
     }
 
-    /// `(μ, 1 / √(σ² + ε))` of one group's values.
+    /// `(μ, 1 / √(σ² + ε))` of one group's values. The sums are taken of the values less the
+    /// group's first, so that a mean large against the spread keeps the variance's digits.
     fn statistics(&self, group: &[f32]) -> (f32, f32) {
-        let (sum, squares) = sums(group);
+        let shift = group[0];
+        let (sum, squares) = shifted_sums(group, shift);
         let n = group.len() as f64;
         let mean = sum / n;
         let variance = (squares / n - mean * mean).max(0.0);
-        (mean as f32, (1.0 / (variance + self.epsilon).sqrt()) as f32)
+        ((shift as f64 + mean) as f32, (1.0 / (variance + self.epsilon).sqrt()) as f32)
     }
 }
 
@@ -58,9 +60,9 @@ const LANES: usize = 8;
 /// Elements whose `f32` partial sums the loops add into their `f64` totals at once.
 const BLOCK: usize = 32 * LANES;
 
-/// `(Σ v, Σ v²)`: `f32` lanes over a block, added into `f64` totals per block.
+/// `(Σ d, Σ d²)` of `d = v − shift`: `f32` lanes over a block, added into `f64` totals per block.
 #[multiversion(targets("x86_64+avx2+fma"))]
-fn sums(values: &[f32]) -> (f64, f64) {
+fn shifted_sums(values: &[f32], shift: f32) -> (f64, f64) {
     let (mut sum, mut squares) = ([0.0f64; LANES], [0.0f64; LANES]);
     let blocks = values.chunks_exact(BLOCK);
     let rest = blocks.remainder();
@@ -68,8 +70,9 @@ fn sums(values: &[f32]) -> (f64, f64) {
         let (mut block_sum, mut block_squares) = ([0.0f32; LANES], [0.0f32; LANES]);
         for chunk in block.chunks_exact(LANES) {
             for lane in 0..LANES {
-                block_sum[lane] += chunk[lane];
-                block_squares[lane] += chunk[lane] * chunk[lane];
+                let d = chunk[lane] - shift;
+                block_sum[lane] += d;
+                block_squares[lane] += d * d;
             }
         }
         for lane in 0..LANES {
@@ -79,8 +82,9 @@ fn sums(values: &[f32]) -> (f64, f64) {
     }
     let (mut sum, mut squares) = (sum.iter().sum::<f64>(), squares.iter().sum::<f64>());
     for &v in rest {
-        sum += v as f64;
-        squares += v as f64 * v as f64;
+        let d = (v - shift) as f64;
+        sum += d;
+        squares += d * d;
     }
     (sum, squares)
 }
@@ -262,6 +266,22 @@ mod tests {
             let err = y.iter().zip(&expected).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
             assert!(err < 1e-5, "{shape:?}: max error {err}");
         }
+    }
+
+    #[test]
+    fn a_mean_far_from_zero_keeps_the_variance() {
+        // Values 100 ± 1 over more than a block: E[x²] − μ² of unshifted f32 sums would lose
+        // about three digits of the variance here.
+        let shape = NormShape { batch: 1, channels: 2, plane: 3 * BLOCK, groups: 1, epsilon: 1e-6 };
+        let x = as_f32(
+            &values(shape.channels * shape.plane, 8, 1.0).iter().map(|v| v + 100.0).collect::<Vec<_>>(),
+        );
+        let (gamma, beta) = (vec![1.0f32; 2], vec![0.0f32; 2]);
+        let y = forward(&shape, &x, &gamma, &beta);
+        let as_f64 = |v: &[f32]| v.iter().map(|&v| v as f64).collect::<Vec<_>>();
+        let expected = reference(&shape, &as_f64(&x), &as_f64(&gamma), &as_f64(&beta));
+        let err = y.iter().zip(&expected).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+        assert!(err < 2e-5, "max error {err}");
     }
 
     #[test]

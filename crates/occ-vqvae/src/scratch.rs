@@ -6,7 +6,8 @@
 use std::cell::RefCell;
 use std::ops::{Deref, DerefMut};
 
-/// Buffers a thread keeps for reuse at most; more are freed.
+/// Buffers a thread keeps for reuse at most; more are freed. (A buffer grows to the longest
+/// length asked of it, so a pool holds at most this many of the largest buffers its thread uses.)
 const POOL: usize = 16;
 
 thread_local! {

@@ -12,9 +12,12 @@ pub struct Strided {
 }
 
 impl Strided {
-    /// Whether every element lies inside a slice of `len` values.
+    /// Whether every element lies inside a slice of `len` values (an end past `usize::MAX` does
+    /// not).
     fn fits(&self, len: usize) -> bool {
-        self.rows == 0 || self.cols == 0 || (self.rows - 1) * self.stride + self.cols <= len
+        let end =
+            (self.rows.saturating_sub(1)).checked_mul(self.stride).and_then(|n| n.checked_add(self.cols));
+        self.rows == 0 || self.cols == 0 || end.is_some_and(|end| end <= len)
     }
 }
 
@@ -22,12 +25,16 @@ impl Strided {
 /// `src`, `add` one value per column of `src` (per row of the result).
 ///
 /// # Panics
-/// When an element of either matrix lies outside its slice, or `add` is shorter than a row of
-/// `src`.
+/// When an element of either matrix lies outside its slice, the result's rows overlap
+/// (`dst_stride < src.rows`), or `add` is shorter than a row of `src`.
 pub fn transpose(src: &[f32], shape: Strided, dst: &mut [f32], dst_stride: usize, add: Option<&[f32]>) {
     let target = Strided { rows: shape.cols, cols: shape.rows, stride: dst_stride };
     assert!(shape.fits(src.len()) && target.fits(dst.len()), "{shape:?} → {target:?} outside the slices");
     assert!(add.is_none_or(|add| add.len() >= shape.cols), "one value to add per column");
+    assert!(
+        shape.cols <= 1 || dst_stride >= shape.rows,
+        "the result's rows overlap: {shape:?} → {dst_stride}"
+    );
     let (blocks_i, blocks_j) = (shape.rows / 8 * 8, shape.cols / 8 * 8);
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx") {
@@ -176,5 +183,17 @@ mod tests {
     #[should_panic(expected = "outside the slices")]
     fn a_matrix_past_its_slice_is_refused() {
         transpose(&[0.0; 10], Strided { rows: 3, cols: 4, stride: 4 }, &mut [0.0; 12], 3, None);
+    }
+
+    #[test]
+    #[should_panic(expected = "outside the slices")]
+    fn a_stride_whose_end_overflows_is_refused() {
+        transpose(&[0.0; 8], Strided { rows: 9, cols: 8, stride: 1 << 63 }, &mut [0.0; 72], 9, None);
+    }
+
+    #[test]
+    #[should_panic(expected = "overlap")]
+    fn overlapping_result_rows_are_refused() {
+        transpose(&[0.0; 12], Strided { rows: 3, cols: 4, stride: 4 }, &mut [0.0; 12], 2, None);
     }
 }

@@ -4,8 +4,8 @@
 //! multiversioned: `#[multiversion(targets("x86_64+avx2+fma"))]`, chosen at run time).
 
 /// `e^x` to within 2 ulp on `[−87.3, 88.3]` (Cephes' `expf`: `x = n · ln 2 + r`, `|r| ≤ ln 2 / 2`,
-/// a degree-7 polynomial for `e^r`, then `2^n` in the exponent bits). Below the range the result is
-/// `e^−87.3 ≈ 1.2e−38` (not a subnormal or 0), above it `e^88.3`; NaN stays NaN.
+/// a degree-7 polynomial for `e^r`, then `2^n` in the exponent bits); 0 below the range (where
+/// `e^x` is under `1.2e−38`), `+∞` above it; NaN stays NaN.
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {
     const LOG2_E: f32 = std::f32::consts::LOG2_E;
@@ -29,7 +29,12 @@ pub fn exp(x: f32) -> f32 {
     // `2^n`: `n + 127` in the exponent bits (`shifted`'s bits are those of `ROUND` plus `n`).
     let two_n = f32::from_bits(shifted.to_bits().wrapping_sub(ROUND.to_bits() - 127) << 23);
     let scaled = e_r * two_n;
-    if x.is_nan() { x } else { scaled }
+    match x {
+        x if x < -87.3 => 0.0,
+        x if x > 88.3 => f32::INFINITY,
+        x if x.is_nan() => x,
+        _ => scaled,
+    }
 }
 
 /// `ln(1 + u)` for `0 ≤ u ≤ 1` to within 2 ulp (Cephes' `logf` on `1 + u = m · 2^e`,
@@ -99,13 +104,13 @@ mod tests {
     }
 
     #[test]
-    fn exp_saturates_outside_its_range_and_keeps_nan() {
-        assert_eq!(exp(-1000.0), exp(-87.3));
-        assert!(exp(-1000.0) > 0.0 && exp(-1000.0) < 2e-38);
-        assert_eq!(exp(1000.0), exp(88.3));
+    fn exp_is_zero_below_its_range_infinite_above_and_keeps_nan() {
+        assert_eq!((exp(-1000.0), exp(f32::NEG_INFINITY)), (0.0, 0.0));
+        assert_eq!((exp(1000.0), exp(f32::INFINITY)), (f32::INFINITY, f32::INFINITY));
         assert!(exp(f32::NAN).is_nan());
-        assert_eq!(sigmoid(1000.0), 1.0);
-        assert!(sigmoid(-1000.0) < 1e-37);
+        assert_eq!((sigmoid(1000.0), sigmoid(-1000.0)), (1.0, 0.0));
+        // silu(−∞) is NaN, as burn's `silu` gives it.
+        assert!((f32::NEG_INFINITY * sigmoid(f32::NEG_INFINITY)).is_nan());
         assert!((sigmoid(0.5) as f64 - 1.0 / (1.0 + (-0.5f64).exp())).abs() < 1e-7);
     }
 }
