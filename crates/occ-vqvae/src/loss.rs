@@ -1,7 +1,7 @@
 //! Occupancy losses: numerically stable binary cross-entropy with logits and the binary Lovász
 //! hinge (Berman et al., the reference `lovasz_losses.py`), per sample or over the whole batch.
-//! On `flex` in `f32` both run as the project's kernels ([`loss_kernel`](crate::loss_kernel));
-//! elsewhere as the burn operations written here.
+//! On the CPU backends (`flex`, `ndarray`) in `f32` both run as the project's kernels
+//! ([`loss_kernel`](crate::loss_kernel)); elsewhere (wgpu) as the burn operations written here.
 
 use burn::prelude::*;
 use burn::tensor::activation;
@@ -100,7 +100,7 @@ mod tests {
         t.into_data().try_to_vec::<f32>().unwrap()
     }
 
-    /// The kernels (flex) against the burn operations (the path of every other backend), values
+    /// The kernels (flex) against the burn operations (the path wgpu takes), values
     /// and gradients, on random rows.
     #[test]
     fn the_kernels_equal_the_operations() {

@@ -9,7 +9,7 @@
 use multiversion::multiversion;
 use rayon::prelude::*;
 
-use crate::vector_math::{exp, ln_1p_unit};
+use crate::vector_math::{BLOCK, LANES, exp, ln_1p_unit};
 
 /// `mean(softplus(x) − x·z)` over every element and its gradient `(sigmoid(x) − z) / n`;
 /// `logits` and `targets` of one length `n > 0`.
@@ -31,7 +31,6 @@ pub fn bce_with_logits(logits: &[f32], targets: &[f32]) -> (f32, Vec<f32>) {
 /// `1 / (1 + e^−|x|)` for `x ≥ 0`, `e^−|x| / (1 + e^−|x|)` below.
 #[multiversion(targets("x86_64+avx2+fma"))]
 fn bce_chunk(gradient: &mut [f32], logits: &[f32], targets: &[f32], n: f32) -> f64 {
-    const LANES: usize = 8;
     let element = |x: f32, z: f32| {
         let e = exp(-x.abs());
         let softplus = x.max(0.0) + ln_1p_unit(e);
@@ -39,12 +38,10 @@ fn bce_chunk(gradient: &mut [f32], logits: &[f32], targets: &[f32], n: f32) -> f
         let sigmoid = if x >= 0.0 { r } else { e * r };
         (softplus - x * z, (sigmoid - z) / n)
     };
-    // `f32` lanes per block of 256, added into an `f64` total.
+    // `f32` lanes per block, added into an `f64` total.
     let mut sum = 0.0f64;
-    let mut blocks = gradient.chunks_mut(32 * LANES);
-    for ((gradient, logits), targets) in
-        blocks.by_ref().zip(logits.chunks(32 * LANES)).zip(targets.chunks(32 * LANES))
-    {
+    let blocks = gradient.chunks_mut(BLOCK);
+    for ((gradient, logits), targets) in blocks.zip(logits.chunks(BLOCK)).zip(targets.chunks(BLOCK)) {
         let mut lanes = [0.0f32; LANES];
         let done = gradient.len() / LANES * LANES;
         let mut chunks = gradient.chunks_exact_mut(LANES);

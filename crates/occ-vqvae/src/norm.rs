@@ -5,7 +5,8 @@
 //! computed per sample and channel first (`[B, C, 1]`, tiny), so the activation is touched by the
 //! statistics (`x²`) and one multiply-add. Parameters are `GroupNorm`'s (`gamma`, `beta`, `[C]`)
 //! under the same names. [`Norm::forward_silu`], the pair every ResNet block applies, runs the
-//! project's fused kernel on `flex` ([`norm_kernel`](crate::norm_kernel)).
+//! project's fused kernel on the CPU backends, `flex` and `ndarray`
+//! ([`norm_kernel`](crate::norm_kernel)).
 
 use burn::module::Param;
 use burn::nn::GroupNormConfig;
@@ -71,7 +72,7 @@ impl Norm {
     }
 
     /// `silu(self.forward(x))`, `[B, C, H, W]` → `[B, C, H, W]`: the project's fused kernel on
-    /// `flex` in `f32`, burn's operations elsewhere.
+    /// `flex` and `ndarray` in `f32`, burn's operations elsewhere (wgpu).
     pub fn forward_silu(&self, x: Tensor<4>) -> Tensor<4> {
         let (gamma, beta) = (self.gamma.val(), self.beta.val());
         cpu_kernels::norm_silu(x, gamma, beta, self.groups, self.epsilon, |x| {

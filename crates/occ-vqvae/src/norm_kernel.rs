@@ -12,7 +12,7 @@
 use multiversion::multiversion;
 use rayon::prelude::*;
 
-use crate::vector_math::sigmoid;
+use crate::vector_math::{BLOCK, LANES, sigmoid};
 
 /// The layout of one normalisation: `x [batch, channels, plane]`, `groups` dividing `channels`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -54,11 +54,6 @@ impl NormShape {
         ((shift as f64 + mean) as f32, (1.0 / (variance + self.epsilon).sqrt()) as f32)
     }
 }
-
-/// Lanes of the inner loops' partial sums (added in a fixed order afterwards).
-const LANES: usize = 8;
-/// Elements whose `f32` partial sums the loops add into their `f64` totals at once.
-const BLOCK: usize = 32 * LANES;
 
 /// `(Σ d, Σ d²)` of `d = v − shift`: `f32` lanes over a block, added into `f64` totals per block.
 #[multiversion(targets("x86_64+avx2+fma"))]

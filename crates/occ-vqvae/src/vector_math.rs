@@ -3,6 +3,12 @@
 //! lanes at a time where the loop is compiled for AVX2 (the kernels' inner loops are
 //! multiversioned: `#[multiversion(targets("x86_64+avx2+fma"))]`, chosen at run time).
 
+/// Lanes of the kernels' vectorised partial sums (eight `f32` in an AVX register).
+pub const LANES: usize = 8;
+/// Elements whose `f32` lane sums a kernel adds into its `f64` totals at once, so that a long sum
+/// keeps `f64` accuracy while its inner loop runs on `f32` lanes.
+pub const BLOCK: usize = 32 * LANES;
+
 /// `e^x` to within 2 ulp on `[−87.3, 88.3]` (Cephes' `expf`: `x = n · ln 2 + r`, `|r| ≤ ln 2 / 2`,
 /// a degree-7 polynomial for `e^r`, then `2^n` in the exponent bits); 0 below the range (where
 /// `e^x` is under `1.2e−38`), `+∞` above it; NaN stays NaN.
