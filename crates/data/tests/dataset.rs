@@ -58,10 +58,21 @@ fn frame(camera: &CameraSpec, shade: u8) -> RgbImage {
 /// Writes `episodes` episodes of `steps` steps each (every other step with occupancy) and one QA
 /// sample per episode; returns the episodes and QA as written.
 fn write(dir: &Path, episodes: usize, steps: usize, shard: u64) -> (Vec<EpisodeRecord>, Vec<QaRecord>) {
+    write_named(dir, "", episodes, steps, shard)
+}
+
+/// [`write`] with every episode and QA id starting with `prefix`.
+fn write_named(
+    dir: &Path,
+    prefix: &str,
+    episodes: usize,
+    steps: usize,
+    shard: u64,
+) -> (Vec<EpisodeRecord>, Vec<QaRecord>) {
     let mut writer = DatasetWriter::create(dir, spec(shard)).unwrap();
     let (mut written, mut qas) = (Vec::new(), Vec::new());
     for e in 0..episodes {
-        let id = format!("ep-{e:03}");
+        let id = format!("{prefix}ep-{e:03}");
         let mut records = Vec::new();
         for s in 0..steps {
             let frames = cameras()
@@ -100,7 +111,7 @@ fn write(dir: &Path, episodes: usize, steps: usize, shard: u64) -> (Vec<EpisodeR
         };
         writer.add_episode(&episode).unwrap();
         let qa = QaRecord {
-            qa_id: format!("qa-{e:03}"),
+            qa_id: format!("{prefix}qa-{e:03}"),
             scene_id: episode.scene_id.clone(),
             split: episode.split.clone(),
             kind: if e % 2 == 0 { QaKind::Image } else { QaKind::Video },
@@ -482,4 +493,61 @@ fn validate_command_exits_non_zero_and_lists_problems() {
     let stderr = String::from_utf8(bad.stderr).unwrap();
     // One line for the episode (both frames), one for the QA sample that shares a frame, one count.
     assert_contains(&stderr, &["line 3", "00001_front.png", "00003_left.png", "qa qa-002", "3 problem(s)"]);
+}
+
+#[test]
+fn append_aggregates_datasets_with_their_frames_and_occupancy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b, both) = (tmp.path().join("a"), tmp.path().join("b"), tmp.path().join("both"));
+    let (episodes_a, qa_a) = write_named(&a, "", 3, 3, 2);
+    let (episodes_b, qa_b) = write_named(&b, "more-", 2, 2, 1);
+    let mut writer = DatasetWriter::create(&both, spec(4)).unwrap();
+    writer.append(&Dataset::open(&a).unwrap()).unwrap();
+    writer.append(&Dataset::open(&b).unwrap()).unwrap();
+    writer.finish().unwrap();
+
+    let (dataset, episodes, qa) = read_back(&both);
+    let sources = [(Dataset::open(&a).unwrap(), &episodes_a), (Dataset::open(&b).unwrap(), &episodes_b)];
+    let originals: Vec<_> = sources.iter().flat_map(|(d, es)| es.iter().map(move |e| (d, e))).collect();
+    assert_eq!(episodes.len(), originals.len());
+    for (merged, (source, original)) in episodes.iter().zip(originals) {
+        assert_eq!((&merged.episode_id, &merged.instruction), (&original.episode_id, &original.instruction));
+        for (m, o) in merged.steps.iter().zip(&original.steps) {
+            assert_eq!((m.pose, &m.trajectory, &m.frames), (o.pose, &o.trajectory, &o.frames));
+            for (c, f) in m.frames.iter().enumerate() {
+                assert_eq!(dataset.load_frame(f, c).unwrap(), source.load_frame(f, c).unwrap());
+            }
+            match (m.occupancy, o.occupancy) {
+                (Some(x), Some(y)) => assert_eq!(dataset.occupancy(x).unwrap(), source.occupancy(y).unwrap()),
+                (x, y) => assert_eq!((x, y), (None, None)),
+            }
+        }
+    }
+    assert_eq!(qa, [qa_a, qa_b].concat());
+    let c = dataset.manifest().counts;
+    // The QA frames are the steps' frames: copied once, counted once.
+    assert_eq!((c.episodes, c.frames, c.qa), (5, 3 * 3 * 2 + 2 * 2 * 2, 5));
+    assert_eq!(c.occupancy_samples, 3 * 2 + 2);
+    assert!(validate(&both).is_empty());
+}
+
+#[test]
+fn append_refuses_other_grids_and_repeated_ids() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = tmp.path().join("a");
+    write(&a, 2, 2, 1);
+    let source = Dataset::open(&a).unwrap();
+
+    let mut other = spec(1);
+    other.grid.x = AxisSpec::new(-0.4, 1.2, 0.1);
+    let mut writer = DatasetWriter::create(&tmp.path().join("x"), other).unwrap();
+    let e = writer.append(&source).unwrap_err().to_string();
+    assert_contains(&e, &["manifest.json", "grid differs"]);
+
+    let mut writer = DatasetWriter::create(&tmp.path().join("y"), spec(1)).unwrap();
+    writer.append(&source).unwrap();
+    let e = writer.append(&source).unwrap_err().to_string();
+    assert_contains(&e, &["episodes.jsonl", "line 3", "\"ep-000\" was already written"]);
+    drop(writer);
+    assert!(!tmp.path().join("y").exists());
 }

@@ -5,6 +5,8 @@
 //!   export bundle; `--policy privileged|straight` runs a baseline instead)
 //! * `eval open-loop --bundle DIR --dataset DIR --split val --out FILE.json` (SPAN-Nav's plans
 //!   on a split's recorded episodes against their labels)
+//! * `eval dagger --bundle DIR --dataset DIR --out DIR` (a DAgger round: the dataset plus the
+//!   expert's labels of the states SPAN-Nav visits on the training split's episodes)
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -18,6 +20,7 @@ use eval::closed_loop::{
     ClosedLoopConfig, GoStraight, PlanShape, Policy, Privileged, RunSpec, SpanNavPolicy, open_run, report,
     run_episodes, split_episodes, table,
 };
+use eval::dagger::{self, Round};
 use eval::episodes::read_episodes;
 use eval::metrics::{EpisodeMetrics, aggregate};
 use eval::open_loop;
@@ -96,12 +99,42 @@ enum Command {
         #[arg(long, default_value = "flex")]
         backend: BackendKind,
     },
+    /// Collects a DAgger round: SPAN-Nav drives the closed loop on a split's episodes, the
+    /// privileged A*+VO expert labels each state it visits, and `--out` gets `--dataset`'s
+    /// records followed by these (`docs/evaluation.md`).
+    Dagger {
+        /// The export bundle (`train export`) that drives.
+        #[arg(long)]
+        bundle: PathBuf,
+        /// The dataset the bundle was trained on, generated with `--config`'s data config.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// The split whose episodes are driven.
+        #[arg(long, default_value = "train")]
+        split: String,
+        /// The first N episodes of the split (all when absent).
+        #[arg(long)]
+        episodes: Option<usize>,
+        /// The round number, in the new episodes' ids (`{episode}-dagger{round}`).
+        #[arg(long, default_value_t = 1)]
+        round: u32,
+        #[arg(long, default_value = "configs/eval/tiny.toml")]
+        config: PathBuf,
+        /// The new dataset; must not exist.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "flex")]
+        backend: BackendKind,
+    },
 }
 
 fn main() -> ExitCode {
     model::occ_vqvae::allocator::keep_freed_memory();
     let cli = Cli::parse();
-    if let Command::ClosedLoop { backend, .. } | Command::OpenLoop { backend, .. } = &cli.command {
+    if let Command::ClosedLoop { backend, .. }
+    | Command::OpenLoop { backend, .. }
+    | Command::Dagger { backend, .. } = &cli.command
+    {
         backend.pin_default_device();
     }
     match run(cli) {
@@ -136,9 +169,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::ClosedLoop { bundle, policy, split, episodes, config, out, backend } => {
             let config: ClosedLoopConfig = load_toml(&config)?;
             let data: DataConfig = load_toml(&config.data)?;
-            if !["train", "val", "test"].contains(&split.as_str()) {
-                bail!("--split must be train, val or test, got `{split}`");
-            }
+            check_split(&split)?;
             let shape = PlanShape { waypoints: data.trajectory.waypoints, spacing: data.trajectory.spacing };
             let loaded = match (policy, &bundle) {
                 (PolicyKind::SpanNav, Some(dir)) => {
@@ -213,5 +244,62 @@ fn run(cli: Cli) -> Result<()> {
             print!("{}", open_loop::table(&report));
             Ok(())
         }
+        Command::Dagger { bundle, dataset, split, episodes, round, config, out, backend } => {
+            let config: ClosedLoopConfig = load_toml(&config)?;
+            let data: DataConfig = load_toml(&config.data)?;
+            check_split(&split)?;
+            let device = backend.device()?;
+            let loaded =
+                load_bundle(&bundle, &device).with_context(|| format!("bundle {}", bundle.display()))?;
+            let mut learner = SpanNavPolicy::new(&loaded, data.grid)?;
+            let source = Dataset::open(&dataset)?;
+            let scenes = split_episodes(&data, &split, episodes, &config.success_distance);
+            let total: usize = scenes.iter().map(|s| s.episodes.len()).sum();
+            let bar = ProgressBar::new(total as u64).with_style(
+                ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {msg} [{elapsed} < {eta}]")
+                    .expect("a valid template"),
+            );
+            let (manifest, counts) = dagger::collect(
+                &mut learner,
+                &scenes,
+                &data,
+                &config,
+                &Round { source: &source, number: round, out: &out },
+                &|id| {
+                    bar.set_message(id.to_owned());
+                    bar.inc(1);
+                },
+            )?;
+            bar.finish_and_clear();
+            println!(
+                "{}: {} DAgger episodes ({} steps, {} with a stop label; the policy stopped in {}, met a \
+                 state without an expert plan in {} and ran to the step limit in {}) after the {} episodes \
+                 of {}",
+                out.display(),
+                counts.episodes,
+                counts.steps,
+                counts.stop_labels,
+                counts.learner_stops,
+                counts.expert_stuck,
+                counts.episodes - counts.learner_stops - counts.expert_stuck,
+                source.manifest().counts.episodes,
+                dataset.display()
+            );
+            println!(
+                "{}: {} episodes, {} steps in all",
+                out.display(),
+                manifest.counts.episodes,
+                manifest.counts.steps
+            );
+            Ok(())
+        }
     }
+}
+
+/// `--split`: one of the generated splits.
+fn check_split(split: &str) -> Result<()> {
+    if !["train", "val", "test"].contains(&split) {
+        bail!("--split must be train, val or test, got `{split}`");
+    }
+    Ok(())
 }

@@ -13,7 +13,8 @@ use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 
 use super::error::{DatasetError, Location};
 use super::manifest::{Counts, FORMAT_NAME, FORMAT_VERSION, Generator, Manifest, SplitCounts};
-use super::records::{EpisodeRecord, QaRecord, Record, RecordRules, is_safe_name};
+use super::reader::Dataset;
+use super::records::{EpisodeRecord, QaRecord, Record, RecordRules, is_relative_inside, is_safe_name};
 use super::shard::ShardSetWriter;
 use super::{EPISODES_FILE, FRAMES_DIR, MANIFEST_FILE, QA_FILE};
 use crate::camera::{CameraSpec, validate_cameras};
@@ -184,6 +185,76 @@ impl DatasetWriter {
             .map_err(|e| invalid(format!("{relative}: cannot encode PNG: {e}")))?;
         self.frames.fetch_add(1, Ordering::Relaxed);
         Ok(relative)
+    }
+
+    /// Copies the frame `relative` of `source` (a path relative to that dataset) to the same
+    /// relative path here, as a hard link where the file system allows one, and returns the path.
+    /// A frame already copied is not copied or counted again.
+    fn copy_frame(&self, source: &Dataset, relative: &str) -> Result<String, DatasetError> {
+        let from = source.root().join(relative);
+        if !is_relative_inside(relative) {
+            return Err(DatasetError::invalid(
+                &from,
+                Location::File,
+                "is not a relative path inside the dataset",
+            ));
+        }
+        let to = self.staging.join(relative);
+        if to.is_file() {
+            return Ok(relative.to_owned());
+        }
+        let dir = to.parent().expect("a relative path inside the dataset has a parent");
+        std::fs::create_dir_all(dir).map_err(|e| DatasetError::io(self.target.join(relative), e))?;
+        if std::fs::hard_link(&from, &to).is_err() {
+            std::fs::copy(&from, &to).map_err(|e| DatasetError::io(&from, e))?;
+        }
+        self.frames.fetch_add(1, Ordering::Relaxed);
+        Ok(relative.to_owned())
+    }
+
+    /// Appends every episode and QA record of `source`, with their frames (at the same relative
+    /// paths) and occupancy samples (renumbered). `source` must have this dataset's grid, cameras
+    /// and trajectory waypoints, and its records' splits and ids must be new here: this is how
+    /// datasets are aggregated (for example a DAgger round's episodes onto the data they were
+    /// collected with).
+    pub fn append(&mut self, source: &Dataset) -> Result<(), DatasetError> {
+        let m = source.manifest();
+        let mismatch = |what: &str| {
+            DatasetError::invalid(
+                source.root().join(super::MANIFEST_FILE),
+                Location::File,
+                format!("its {what} differs from the dataset being written ({})", self.target.display()),
+            )
+        };
+        if m.grid != self.spec.grid {
+            return Err(mismatch("grid"));
+        }
+        if m.cameras != self.spec.cameras {
+            return Err(mismatch("cameras"));
+        }
+        if m.trajectory_waypoints != self.spec.trajectory_waypoints {
+            return Err(mismatch("`trajectory_waypoints`"));
+        }
+        for record in source.episodes()? {
+            let mut episode = record?;
+            for step in &mut episode.steps {
+                for frame in &mut step.frames {
+                    *frame = self.copy_frame(source, frame)?;
+                }
+                if let Some(sample) = step.occupancy {
+                    step.occupancy = Some(self.add_occupancy(&source.occupancy(sample)?)?);
+                }
+            }
+            self.add_episode(&episode)?;
+        }
+        for record in source.qa()? {
+            let mut qa = record?;
+            for frame in &mut qa.frames {
+                *frame = self.copy_frame(source, frame)?;
+            }
+            self.add_qa(&qa)?;
+        }
+        Ok(())
     }
 
     /// Appends an occupancy grid; returns the sample index for a step's `occupancy`.

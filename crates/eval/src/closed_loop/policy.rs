@@ -7,7 +7,7 @@ use data::dataset::TaskKind;
 use data::generate::{DataConfig, PreparedScene};
 use data::grid::GridSpec;
 use data::occupancy::OccupancyGrid;
-use data::planner::{Knowledge, PlannerMap, Walkers};
+use data::planner::{Knowledge, Outcome, PlannerMap, Walkers};
 use data::pose::Pose2;
 use data::rng::Rng;
 use data::trajectory::{Trajectory, Waypoint};
@@ -109,6 +109,19 @@ impl Privileged {
     }
 }
 
+impl Privileged {
+    /// The plan and how the planner's run over the lookahead ended: `Reached` when the goal is
+    /// within it; a plan that stops without reaching is the planner finding no motion (a body
+    /// pressed against an obstacle, which its controller's footprint overlaps).
+    pub fn plan_run(&self, o: &Observation) -> Result<(Trajectory, Outcome)> {
+        let (_, planner) = self.planner.as_ref().context("plan before begin")?;
+        let run = planner.plan_episode(o.pose, o.goal, &mut o.crowd.clone(), Knowledge::Privileged);
+        let trajectory =
+            Trajectory::from_world_path(&o.pose, &run.poses, self.shape.spacing, self.shape.waypoints)?;
+        Ok((trajectory, run.outcome))
+    }
+}
+
 impl Policy for Privileged {
     fn name(&self) -> &'static str {
         "privileged"
@@ -128,11 +141,7 @@ impl Policy for Privileged {
     }
 
     fn plan(&mut self, o: &Observation) -> Result<Planned> {
-        let (_, planner) = self.planner.as_ref().context("plan before begin")?;
-        let run = planner.plan_episode(o.pose, o.goal, &mut o.crowd.clone(), Knowledge::Privileged);
-        let trajectory =
-            Trajectory::from_world_path(&o.pose, &run.poses, self.shape.spacing, self.shape.waypoints)?;
-        Ok(Planned { trajectory, occupancy: None })
+        Ok(Planned { trajectory: self.plan_run(o)?.0, occupancy: None })
     }
 }
 

@@ -16,6 +16,7 @@ use anyhow::{Context, Result, bail};
 use data::dataset::TaskKind;
 use data::generate::DataConfig;
 use data::occupancy::OccupancyGrid;
+use data::trajectory::Trajectory;
 use data::world::crop_occupancy;
 use serde::{Deserialize, Serialize};
 
@@ -133,6 +134,26 @@ pub fn run_episodes(
     Ok(records)
 }
 
+/// The plans an episode may make before it ends at the step limit: `step_limit_factor` times the
+/// expert's, at least `min_step_limit`.
+pub fn plan_limit(config: &ClosedLoopConfig, episode: &EvalEpisode) -> usize {
+    config.min_step_limit.max((config.step_limit_factor * episode.expert_plans as f64).ceil() as usize)
+}
+
+/// Whether plan number `plan_number` (1-based) of `episode` stops the episode (the stop rule,
+/// [`plan_stops`]); an error when a waypoint is not finite.
+pub fn stops(
+    plan: &Trajectory,
+    config: &ClosedLoopConfig,
+    episode: &EvalEpisode,
+    plan_number: usize,
+) -> Result<bool> {
+    if let Some(i) = plan.first_non_finite() {
+        bail!("episode {}, plan {plan_number}: waypoint {i} is not finite", episode.episode_id);
+    }
+    Ok(plan_stops(plan.waypoints.last().map(|w| [w.x, w.y]), config.stop_distance))
+}
+
 /// One episode in the loop; its record and pictures (file name, image).
 fn run_episode(
     policy: &mut dyn Policy,
@@ -144,8 +165,7 @@ fn run_episode(
     let prepared = &scene.prepared;
     policy.begin(episode, prepared).with_context(|| format!("episode {}", episode.episode_id))?;
     let mut sim = Sim::new(prepared, data, episode.start, episode.crowd.clone());
-    let limit =
-        config.min_step_limit.max((config.step_limit_factor * episode.expert_plans as f64).ceil() as usize);
+    let limit = plan_limit(config, episode);
     let (mut stopped, mut social_violations, mut plans) = (false, 0, 0);
     let mut occupancy: Vec<(OccupancyGrid, OccupancyGrid)> = Vec::new();
     while plans < limit {
@@ -165,10 +185,7 @@ fn run_episode(
             let truth = crop_occupancy(&prepared.world, &sim.pose, &data.grid, &sim.persons());
             occupancy.push((predicted, truth));
         }
-        if let Some(i) = planned.trajectory.first_non_finite() {
-            bail!("episode {}, plan {plans}: waypoint {i} is not finite", episode.episode_id);
-        }
-        if plan_stops(planned.trajectory.waypoints.last().map(|w| [w.x, w.y]), config.stop_distance) {
+        if stops(&planned.trajectory, config, episode, plans)? {
             stopped = true;
             break;
         }

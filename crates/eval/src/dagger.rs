@@ -1,0 +1,181 @@
+//! DAgger data (Ross et al., 2011; the paper collects one extra round of it): a learned policy
+//! drives the closed loop on a split's episodes, the privileged A*+VO expert labels every state
+//! it visits, and the labelled states are written, after every record of the dataset the policy
+//! was trained on, as a new dataset (`eval dagger`).
+//!
+//! A dataset's expert never leaves its own path, so a policy trained on it has never seen a
+//! state off that path: pressed against a wall, turned away from the route, hovering beside the
+//! goal. Here every plan step of the learner's episode becomes a step record: the cameras' frames
+//! and the occupancy at the learner's pose, and as its trajectory the plan the expert makes from
+//! there (`Privileged`, resampled like the dataset's labels; near the goal that is the stop the
+//! learner should make). The robot then follows the learner's plan, as in the benchmark, until
+//! the learner stops, the benchmark's step limit, or a state the expert has no plan from: a
+//! body pressed against an obstacle, where the planner's controller (its rectangular footprint)
+//! finds no admissible motion and would label a stop; the episode's record ends before it. Steps are `record_every` control steps apart,
+//! the interval of the dataset's steps and of the model's history. Every step has an occupancy
+//! label (the simulator knows the world). A DAgger episode is the episode's id with
+//! `-dagger{round}` and keeps its scene, split, task, instruction and goal.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use data::dataset::{Dataset, DatasetSpec, DatasetWriter, EpisodeRecord, Generator, Manifest, StepRecord};
+use data::generate::DataConfig;
+use data::planner::Outcome;
+use data::world::crop_occupancy;
+
+use crate::closed_loop::{
+    ClosedLoopConfig, EvalEpisode, EvalScene, Observation, PlanShape, Policy, Privileged, Sim, plan_limit,
+    stops,
+};
+
+/// What a DAgger collection wrote.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DaggerCounts {
+    pub episodes: usize,
+    pub steps: usize,
+    /// Episodes the learner ended with a stop.
+    pub learner_stops: usize,
+    /// Episodes ended where the expert found no motion (the others ran to the step limit).
+    pub expert_stuck: usize,
+    /// Steps whose expert label is a stop (the stop rule applied to the label).
+    pub stop_labels: usize,
+}
+
+/// A DAgger round to collect.
+pub struct Round<'a> {
+    /// The dataset the learner was trained on; its records come first in the new dataset.
+    pub source: &'a Dataset,
+    /// The round's number, in the new episodes' ids.
+    pub number: u32,
+    /// The new dataset's directory; must not exist.
+    pub out: &'a Path,
+}
+
+/// The closed loop a round drives.
+struct Harness<'a> {
+    data: &'a DataConfig,
+    config: &'a ClosedLoopConfig,
+    round: u32,
+}
+
+/// Writes `round.out`: every record of `round.source` (`DatasetWriter::append`), then one
+/// DAgger episode per episode of `scenes`, driven by `learner`. The source must have `data`'s
+/// grid, cameras and waypoints. `progress` is called with each finished episode's id. Nothing
+/// is left at `round.out` unless every episode was written.
+pub fn collect(
+    learner: &mut dyn Policy,
+    scenes: &[EvalScene],
+    data: &DataConfig,
+    config: &ClosedLoopConfig,
+    round: &Round,
+    progress: &dyn Fn(&str),
+) -> Result<(Manifest, DaggerCounts)> {
+    let Round { source, number, out } = *round;
+    let spec = DatasetSpec {
+        generator: Generator { name: "span-nav eval dagger".into(), seed: source.manifest().generator.seed },
+        grid: data.grid,
+        cameras: data.cameras.clone(),
+        trajectory_waypoints: data.trajectory.waypoints,
+        splits: source.manifest().splits.keys().cloned().collect(),
+        samples_per_shard: data.samples_per_shard,
+    };
+    let mut writer = DatasetWriter::create(out, spec)?;
+    writer
+        .append(source)
+        .with_context(|| format!("copying {} into {}", source.root().display(), out.display()))?;
+    let shape = PlanShape { waypoints: data.trajectory.waypoints, spacing: data.trajectory.spacing };
+    let mut expert = Privileged::new(shape, Privileged::lookahead_for(shape, data));
+    let harness = Harness { data, config, round: number };
+    let mut counts = DaggerCounts::default();
+    for scene in scenes {
+        for episode in &scene.episodes {
+            let record = dagger_episode(learner, &mut expert, scene, episode, &harness, &mut writer)
+                .with_context(|| format!("episode {}", episode.episode_id))?;
+            // An episode that starts where the expert has no plan has nothing to record.
+            if !record.episode.steps.is_empty() {
+                counts.episodes += 1;
+                counts.steps += record.episode.steps.len();
+                counts.learner_stops += usize::from(record.learner_stopped);
+                counts.expert_stuck += usize::from(record.expert_stuck);
+                counts.stop_labels += record.stop_labels;
+                writer.add_episode(&record.episode)?;
+            }
+            progress(&record.episode.episode_id);
+        }
+    }
+    Ok((writer.finish()?, counts))
+}
+
+/// One DAgger episode, its frames and occupancy already written.
+struct DaggerEpisode {
+    episode: EpisodeRecord,
+    learner_stopped: bool,
+    expert_stuck: bool,
+    stop_labels: usize,
+}
+
+fn dagger_episode(
+    learner: &mut dyn Policy,
+    expert: &mut Privileged,
+    scene: &EvalScene,
+    episode: &EvalEpisode,
+    harness: &Harness,
+    writer: &mut DatasetWriter,
+) -> Result<DaggerEpisode> {
+    let Harness { data, config, round } = *harness;
+    let prepared = &scene.prepared;
+    let id = format!("{}-dagger{round}", episode.episode_id);
+    learner.begin(episode, prepared)?;
+    expert.begin(episode, prepared)?;
+    let mut sim = Sim::new(prepared, data, episode.start, episode.crowd.clone());
+    let (mut steps, mut learner_stopped, mut expert_stuck, mut stop_labels) = (Vec::new(), false, false, 0);
+    for plan in 0..plan_limit(config, episode) {
+        let frames = sim.frames(&data.cameras);
+        let observation = Observation {
+            frames: &frames,
+            pose: sim.pose,
+            goal: episode.goal,
+            crowd: &sim.crowd,
+            scene: prepared,
+        };
+        let (label, outcome) = expert.plan_run(&observation)?;
+        let label_stops = stops(&label, config, episode, plan + 1)?;
+        if label_stops && outcome != Outcome::Reached {
+            expert_stuck = true;
+            break;
+        }
+        stop_labels += usize::from(label_stops);
+        let planned = learner.plan(&observation)?.trajectory;
+        let persons = sim.persons();
+        let occupancy = crop_occupancy(&prepared.world, &sim.pose, &data.grid, &persons);
+        steps.push(StepRecord {
+            time: (plan * data.record_every) as f64 * data.planner.controller.dt,
+            pose: sim.pose,
+            frames: frames
+                .iter()
+                .enumerate()
+                .map(|(camera, image)| writer.write_frame(&id, plan, camera, image))
+                .collect::<Result<_, _>>()?,
+            trajectory: label,
+            occupancy: Some(writer.add_occupancy(&occupancy)?),
+            pedestrians: persons.iter().map(|p| [p.position[0], p.position[1], p.radius]).collect(),
+        });
+        if stops(&planned, config, episode, plan + 1)? {
+            learner_stopped = true;
+            break;
+        }
+        sim.follow(&planned.to_world(&sim.pose), data.record_every, config.lookahead, config.personal_space);
+    }
+    let split = data::generate::split_of(data, scene.prepared.scene).to_owned();
+    let episode = EpisodeRecord {
+        episode_id: id,
+        scene_id: episode.scene_id.clone(),
+        split,
+        task: episode.task,
+        instruction: episode.instruction.clone(),
+        goal: Some(episode.goal),
+        steps,
+    };
+    Ok(DaggerEpisode { episode, learner_stopped, expert_stuck, stop_labels })
+}

@@ -1,0 +1,211 @@
+//! DAgger collection (`eval::dagger`): the recorded states are the ones the learner's closed
+//! loop visits, each labelled with the privileged expert's plan and the simulator's occupancy
+//! and frames, after every record of the source dataset.
+
+mod common;
+
+use std::path::Path;
+
+use data::config::load_toml;
+use data::dataset::{Dataset, DatasetSpec, DatasetWriter, EpisodeRecord, Generator, StepRecord, TaskKind};
+use data::generate::{DataConfig, persons_at};
+use data::planner::Crowd;
+use data::world::{crop_occupancy, render};
+use data::{Pose2, Trajectory, Waypoint};
+use eval::closed_loop::{
+    ClosedLoopConfig, GoStraight, Observation, PlanShape, Privileged, RunSpec, Sim, open_run, run_episodes,
+    split_episodes,
+};
+use eval::dagger::{Round, collect};
+
+fn setup() -> (ClosedLoopConfig, DataConfig) {
+    let mut config: ClosedLoopConfig = load_toml(&common::root().join("configs/eval/tiny.toml")).unwrap();
+    config.data = common::root().join(&config.data);
+    let data: DataConfig = load_toml(&config.data).unwrap();
+    (config, data)
+}
+
+fn shape(data: &DataConfig) -> PlanShape {
+    PlanShape { waypoints: data.trajectory.waypoints, spacing: data.trajectory.spacing }
+}
+
+/// A one-episode dataset with `data`'s grid, cameras and waypoints (`grid_x_max` changes the
+/// grid).
+fn source(dir: &Path, data: &DataConfig, grid_x_max: Option<f64>) {
+    let mut grid = data.grid;
+    if let Some(x) = grid_x_max {
+        grid.x.max = x;
+    }
+    let spec = DatasetSpec {
+        generator: Generator { name: "dagger-test".into(), seed: 1 },
+        grid,
+        cameras: data.cameras.clone(),
+        trajectory_waypoints: data.trajectory.waypoints,
+        splits: vec!["train".into(), "val".into(), "test".into()],
+        samples_per_shard: 8,
+    };
+    let mut writer = DatasetWriter::create(dir, spec).unwrap();
+    let camera = &data.cameras[0];
+    let frame = image::RgbImage::new(camera.width, camera.height);
+    let waypoints = (1..=data.trajectory.waypoints).map(|m| Waypoint { x: m as f64, y: 0.0, theta: 0.0 });
+    let step = StepRecord {
+        time: 0.0,
+        pose: Pose2::new(0.0, 0.0, 0.0),
+        frames: vec![writer.write_frame("original", 0, 0, &frame).unwrap()],
+        trajectory: Trajectory { waypoints: waypoints.collect() },
+        occupancy: None,
+        pedestrians: vec![],
+    };
+    writer
+        .add_episode(&EpisodeRecord {
+            episode_id: "original".into(),
+            scene_id: "somewhere".into(),
+            split: "train".into(),
+            task: TaskKind::PointGoal,
+            instruction: "Go.".into(),
+            goal: Some([1.0, 0.0]),
+            steps: vec![step],
+        })
+        .unwrap();
+    writer.finish().unwrap();
+}
+
+#[test]
+fn dagger_records_the_learners_states_with_the_experts_labels() {
+    let (config, data) = setup();
+    let tmp = tempfile::tempdir().unwrap();
+    source(&tmp.path().join("source"), &data, None);
+    let source = Dataset::open(&tmp.path().join("source")).unwrap();
+    let scenes = split_episodes(&data, "train", Some(4), &config.success_distance);
+    let mut learner = GoStraight { shape: shape(&data) };
+    let out = tmp.path().join("aggregate");
+    let (manifest, counts) = collect(
+        &mut learner,
+        &scenes,
+        &data,
+        &config,
+        &Round { source: &source, number: 2, out: &out },
+        &|_| {},
+    )
+    .unwrap();
+
+    // The same learner in the benchmark's loop drives along the same poses.
+    let spec =
+        RunSpec { policy: "straight".into(), bundle: None, split: "train".into(), config: config.clone() };
+    open_run(&tmp.path().join("loop"), &spec).unwrap();
+    let driven =
+        run_episodes(&mut learner, &scenes, &data, &config, &tmp.path().join("loop"), &|_| {}).unwrap();
+
+    let dataset = Dataset::open(&out).unwrap();
+    let episodes: Vec<EpisodeRecord> = dataset.episodes().unwrap().map(Result::unwrap).collect();
+    assert_eq!(episodes[0].episode_id, "original", "the source's records come first");
+    assert_eq!(manifest.counts.episodes as usize, 1 + counts.episodes);
+    assert_eq!(manifest.counts.steps as usize, 1 + counts.steps);
+    assert_eq!(counts.episodes, 4);
+    let mut expert = Privileged::new(shape(&data), Privileged::lookahead_for(shape(&data), &data));
+    let drawn = scenes.iter().flat_map(|s| s.episodes.iter().map(move |e| (s, e)));
+    for ((dagger, (scene, episode)), run) in episodes[1..].iter().zip(drawn).zip(&driven) {
+        assert_eq!(dagger.episode_id, format!("{}-dagger2", episode.episode_id));
+        assert_eq!((&dagger.scene_id, dagger.split.as_str()), (&episode.scene_id, "train"));
+        assert_eq!(
+            (dagger.task, &dagger.instruction, dagger.goal),
+            (episode.task, &episode.instruction, Some(episode.goal))
+        );
+        let path = &run.metrics_input.agent_path;
+        assert!(dagger.steps.len() <= run.plans, "the loop ends no later than the benchmark's");
+        for (k, step) in dagger.steps.iter().enumerate() {
+            let [x, y] = path[k * data.record_every];
+            assert!((step.pose.x - x).abs() < 1e-12 && (step.pose.y - y).abs() < 1e-12, "step {k}");
+            assert_eq!(step.time, (k * data.record_every) as f64 * data.planner.controller.dt);
+            let prepared = &scene.prepared;
+            let persons: Vec<_> = step
+                .pedestrians
+                .iter()
+                .map(|&[x, y, r]| data::world::Person {
+                    position: [x, y],
+                    radius: r,
+                    height: data.pedestrians.height,
+                })
+                .collect();
+            let truth = crop_occupancy(&prepared.world, &step.pose, &data.grid, &persons);
+            assert_eq!(dataset.occupancy(step.occupancy.unwrap()).unwrap(), truth);
+            let rendered = render(&prepared.world, &data.cameras[0], &step.pose, &persons).rgb;
+            assert_eq!(dataset.load_frame(&step.frames[0], 0).unwrap(), rendered);
+        }
+        // The first state is the episode's start: its label is the expert's plan from there.
+        let first = &dagger.steps[0];
+        assert!(first.pose.distance(&episode.start) < 1e-12);
+        let sim = Sim::new(&scene.prepared, &data, episode.start, episode.crowd.clone());
+        eval::closed_loop::Policy::begin(&mut expert, episode, &scene.prepared).unwrap();
+        let frames = [];
+        let observation = Observation {
+            frames: &frames,
+            pose: sim.pose,
+            goal: episode.goal,
+            crowd: &sim.crowd,
+            scene: &scene.prepared,
+        };
+        // (JSON numbers read back within an ulp or two: serde_json's fast float parsing.)
+        let label = expert.plan_run(&observation).unwrap().0;
+        for (a, b) in first.trajectory.waypoints.iter().zip(&label.waypoints) {
+            for (u, v) in [(a.x, b.x), (a.y, b.y), (a.theta, b.theta)] {
+                assert!((u - v).abs() < 1e-12, "{:?} against the expert's {:?}", first.trajectory, label);
+            }
+        }
+        assert_eq!(persons_at(&data, sim.crowd.obstacles()).len(), first.pedestrians.len());
+    }
+}
+
+#[test]
+fn a_source_with_another_grid_is_refused_and_nothing_is_written() {
+    let (config, data) = setup();
+    let tmp = tempfile::tempdir().unwrap();
+    source(&tmp.path().join("source"), &data, Some(data.grid.x.max + 1.0));
+    let source = Dataset::open(&tmp.path().join("source")).unwrap();
+    let scenes = split_episodes(&data, "train", Some(1), &config.success_distance);
+    let mut learner = GoStraight { shape: shape(&data) };
+    let out = tmp.path().join("aggregate");
+    let e = collect(
+        &mut learner,
+        &scenes,
+        &data,
+        &config,
+        &Round { source: &source, number: 1, out: &out },
+        &|_| {},
+    )
+    .unwrap_err();
+    let e = format!("{e:#}");
+    assert!(e.contains("manifest.json") && e.contains("grid differs"), "{e}");
+    assert!(!out.exists());
+}
+
+#[test]
+fn span_nav_from_a_bundle_drives_a_dagger_round() {
+    let (mut config, data) = setup();
+    config.min_step_limit = 3;
+    config.step_limit_factor = 0.01;
+    let tmp = tempfile::tempdir().unwrap();
+    source(&tmp.path().join("source"), &data, None);
+    let source = Dataset::open(&tmp.path().join("source")).unwrap();
+    let scenes = split_episodes(&data, "train", Some(2), &config.success_distance);
+    let bundle =
+        common::random_bundle(&common::root(), data.grid, tmp.path(), &burn::prelude::Device::flex());
+    let mut learner = eval::closed_loop::SpanNavPolicy::new(&bundle, data.grid).unwrap();
+    let out = tmp.path().join("aggregate");
+    let (_, counts) = collect(
+        &mut learner,
+        &scenes,
+        &data,
+        &config,
+        &Round { source: &source, number: 1, out: &out },
+        &|_| {},
+    )
+    .unwrap();
+    assert!(counts.episodes >= 1 && counts.steps <= 2 * 3);
+    let dataset = Dataset::open(&out).unwrap();
+    for record in dataset.episodes().unwrap().skip(1) {
+        let record = record.unwrap();
+        assert!(record.episode_id.ends_with("-dagger1") && !record.steps.is_empty());
+        assert!(record.steps.iter().all(|s| s.trajectory.first_non_finite().is_none()));
+    }
+}
