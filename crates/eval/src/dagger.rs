@@ -8,8 +8,9 @@
 //! goal. Here every plan step of the learner's episode becomes a step record: the cameras' frames
 //! and the occupancy at the learner's pose, and as its trajectory the plan the expert makes from
 //! there (`Privileged`, resampled like the dataset's labels; near the goal that is the stop the
-//! learner should make). The robot then follows the learner's plan, as in the benchmark, until
-//! the learner stops, the benchmark's step limit, or a state the expert has no plan from: a
+//! learner should make). The robot then follows the learner's plan (or, with probability `β`
+//! per plan step, the expert's: DAgger's mixture policy), as in the benchmark, until that plan
+//! stops, the benchmark's step limit, or a state the expert has no plan from: a
 //! body pressed against an obstacle, where the planner's controller (its rectangular footprint)
 //! finds no admissible motion and would label a stop; the episode's record ends before it. Steps are `record_every` control steps apart,
 //! the interval of the dataset's steps and of the model's history. Every step has an occupancy
@@ -18,12 +19,14 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use data::dataset::{Dataset, DatasetSpec, DatasetWriter, EpisodeRecord, Generator, Manifest, StepRecord};
 use data::generate::DataConfig;
 use data::planner::Outcome;
+use data::rng::Rng;
 use data::world::crop_occupancy;
 
+use crate::closed_loop::policy::episode_seed;
 use crate::closed_loop::{
     ClosedLoopConfig, EvalEpisode, EvalScene, Observation, PlanShape, Policy, Privileged, Sim, plan_limit,
     stops,
@@ -34,8 +37,8 @@ use crate::closed_loop::{
 pub struct DaggerCounts {
     pub episodes: usize,
     pub steps: usize,
-    /// Episodes the learner ended with a stop.
-    pub learner_stops: usize,
+    /// Episodes ended by a stop (of the learner's plan, or of the expert's where it drove).
+    pub stops: usize,
     /// Episodes ended where the expert found no motion (the others ran to the step limit).
     pub expert_stuck: usize,
     /// Steps whose expert label is a stop (the stop rule applied to the label).
@@ -48,6 +51,10 @@ pub struct Round<'a> {
     pub source: &'a Dataset,
     /// The round's number, in the new episodes' ids.
     pub number: u32,
+    /// `β` of DAgger's mixture policy: the probability that a plan step executes the expert's
+    /// plan instead of the learner's (each step drawn from a generator seeded by the new
+    /// episode's id). 0 drives with the learner alone.
+    pub expert_share: f64,
     /// The new dataset's directory; must not exist.
     pub out: &'a Path,
 }
@@ -57,6 +64,7 @@ struct Harness<'a> {
     data: &'a DataConfig,
     config: &'a ClosedLoopConfig,
     round: u32,
+    expert_share: f64,
 }
 
 /// Writes `round.out`: every record of `round.source` (`DatasetWriter::append`), then one
@@ -71,7 +79,10 @@ pub fn collect(
     round: &Round,
     progress: &dyn Fn(&str),
 ) -> Result<(Manifest, DaggerCounts)> {
-    let Round { source, number, out } = *round;
+    let Round { source, number, expert_share, out } = *round;
+    if !(0.0..=1.0).contains(&expert_share) {
+        bail!("the expert's share of the plan steps must lie in [0, 1], got {expert_share}");
+    }
     let spec = DatasetSpec {
         generator: Generator { name: "span-nav eval dagger".into(), seed: source.manifest().generator.seed },
         grid: data.grid,
@@ -86,7 +97,7 @@ pub fn collect(
         .with_context(|| format!("copying {} into {}", source.root().display(), out.display()))?;
     let shape = PlanShape { waypoints: data.trajectory.waypoints, spacing: data.trajectory.spacing };
     let mut expert = Privileged::new(shape, Privileged::lookahead_for(shape, data));
-    let harness = Harness { data, config, round: number };
+    let harness = Harness { data, config, round: number, expert_share };
     let mut counts = DaggerCounts::default();
     for scene in scenes {
         for episode in &scene.episodes {
@@ -96,7 +107,7 @@ pub fn collect(
             if !record.episode.steps.is_empty() {
                 counts.episodes += 1;
                 counts.steps += record.episode.steps.len();
-                counts.learner_stops += usize::from(record.learner_stopped);
+                counts.stops += usize::from(record.stopped);
                 counts.expert_stuck += usize::from(record.expert_stuck);
                 counts.stop_labels += record.stop_labels;
                 writer.add_episode(&record.episode)?;
@@ -110,7 +121,7 @@ pub fn collect(
 /// One DAgger episode, its frames and occupancy already written.
 struct DaggerEpisode {
     episode: EpisodeRecord,
-    learner_stopped: bool,
+    stopped: bool,
     expert_stuck: bool,
     stop_labels: usize,
 }
@@ -123,13 +134,14 @@ fn dagger_episode(
     harness: &Harness,
     writer: &mut DatasetWriter,
 ) -> Result<DaggerEpisode> {
-    let Harness { data, config, round } = *harness;
+    let Harness { data, config, round, expert_share } = *harness;
     let prepared = &scene.prepared;
     let id = format!("{}-dagger{round}", episode.episode_id);
     learner.begin(episode, prepared)?;
     expert.begin(episode, prepared)?;
     let mut sim = Sim::new(prepared, data, episode.start, episode.crowd.clone());
-    let (mut steps, mut learner_stopped, mut expert_stuck, mut stop_labels) = (Vec::new(), false, false, 0);
+    let mut executes_expert = Rng::new(episode_seed(&id));
+    let (mut steps, mut stopped, mut expert_stuck, mut stop_labels) = (Vec::new(), false, false, 0);
     for plan in 0..plan_limit(config, episode) {
         let frames = sim.frames(&data.cameras);
         let observation = Observation {
@@ -157,15 +169,16 @@ fn dagger_episode(
                 .enumerate()
                 .map(|(camera, image)| writer.write_frame(&id, plan, camera, image))
                 .collect::<Result<_, _>>()?,
-            trajectory: label,
+            trajectory: label.clone(),
             occupancy: Some(writer.add_occupancy(&occupancy)?),
             pedestrians: persons.iter().map(|p| [p.position[0], p.position[1], p.radius]).collect(),
         });
-        if stops(&planned, config, episode, plan + 1)? {
-            learner_stopped = true;
+        let executed = if executes_expert.chance(expert_share) { &label } else { &planned };
+        if stops(executed, config, episode, plan + 1)? {
+            stopped = true;
             break;
         }
-        sim.follow(&planned.to_world(&sim.pose), data.record_every, config.lookahead, config.personal_space);
+        sim.follow(&executed.to_world(&sim.pose), data.record_every, config.lookahead, config.personal_space);
     }
     let split = data::generate::split_of(data, scene.prepared.scene).to_owned();
     let episode = EpisodeRecord {
@@ -177,5 +190,5 @@ fn dagger_episode(
         goal: Some(episode.goal),
         steps,
     };
-    Ok(DaggerEpisode { episode, learner_stopped, expert_stuck, stop_labels })
+    Ok(DaggerEpisode { episode, stopped, expert_stuck, stop_labels })
 }

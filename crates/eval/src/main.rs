@@ -118,6 +118,10 @@ enum Command {
         /// The round number, in the new episodes' ids (`{episode}-dagger{round}`).
         #[arg(long, default_value_t = 1)]
         round: u32,
+        /// DAgger's `β`: the probability that a plan step executes the expert's plan instead of
+        /// the policy's.
+        #[arg(long, default_value_t = 0.0)]
+        expert_share: f64,
         #[arg(long, default_value = "configs/eval/tiny.toml")]
         config: PathBuf,
         /// The new dataset; must not exist.
@@ -244,7 +248,7 @@ fn run(cli: Cli) -> Result<()> {
             print!("{}", open_loop::table(&report));
             Ok(())
         }
-        Command::Dagger { bundle, dataset, split, episodes, round, config, out, backend } => {
+        Command::Dagger { bundle, dataset, split, episodes, round, expert_share, config, out, backend } => {
             let config: ClosedLoopConfig = load_toml(&config)?;
             let data: DataConfig = load_toml(&config.data)?;
             check_split(&split)?;
@@ -264,7 +268,7 @@ fn run(cli: Cli) -> Result<()> {
                 &scenes,
                 &data,
                 &config,
-                &Round { source: &source, number: round, out: &out },
+                &Round { source: &source, number: round, expert_share, out: &out },
                 &|id| {
                     bar.set_message(id.to_owned());
                     bar.inc(1);
@@ -272,16 +276,15 @@ fn run(cli: Cli) -> Result<()> {
             )?;
             bar.finish_and_clear();
             println!(
-                "{}: {} DAgger episodes ({} steps, {} with a stop label; the policy stopped in {}, met a \
-                 state without an expert plan in {} and ran to the step limit in {}) after the {} episodes \
-                 of {}",
+                "{}: {} DAgger episodes ({} steps, {} with a stop label; {} ended with a stop, {} at a state \
+                 without an expert plan and {} at the step limit) after the {} episodes of {}",
                 out.display(),
                 counts.episodes,
                 counts.steps,
                 counts.stop_labels,
-                counts.learner_stops,
+                counts.stops,
                 counts.expert_stuck,
-                counts.episodes - counts.learner_stops - counts.expert_stuck,
+                counts.episodes - counts.stops - counts.expert_stuck,
                 source.manifest().counts.episodes,
                 dataset.display()
             );

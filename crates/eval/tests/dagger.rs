@@ -13,8 +13,8 @@ use data::planner::Crowd;
 use data::world::{crop_occupancy, render};
 use data::{Pose2, Trajectory, Waypoint};
 use eval::closed_loop::{
-    ClosedLoopConfig, GoStraight, Observation, PlanShape, Privileged, RunSpec, Sim, open_run, run_episodes,
-    split_episodes,
+    ClosedLoopConfig, GoStraight, Observation, PlanShape, Policy, Privileged, RunSpec, Sim, open_run,
+    run_episodes, split_episodes,
 };
 use eval::dagger::{Round, collect};
 
@@ -70,8 +70,10 @@ fn source(dir: &Path, data: &DataConfig, grid_x_max: Option<f64>) {
     writer.finish().unwrap();
 }
 
-#[test]
-fn dagger_records_the_learners_states_with_the_experts_labels() {
+/// Collects a round with the go-straight learner and `expert_share`, and checks it against the
+/// benchmark's loop driven by `driver` (the policy the mixture amounts to): the same poses, each
+/// labelled with the expert's plan, with the simulator's occupancy and frames.
+fn check_round(expert_share: f64, driver: &mut dyn Policy) {
     let (config, data) = setup();
     let tmp = tempfile::tempdir().unwrap();
     source(&tmp.path().join("source"), &data, None);
@@ -84,17 +86,15 @@ fn dagger_records_the_learners_states_with_the_experts_labels() {
         &scenes,
         &data,
         &config,
-        &Round { source: &source, number: 2, out: &out },
+        &Round { source: &source, number: 2, expert_share, out: &out },
         &|_| {},
     )
     .unwrap();
 
-    // The same learner in the benchmark's loop drives along the same poses.
     let spec =
-        RunSpec { policy: "straight".into(), bundle: None, split: "train".into(), config: config.clone() };
+        RunSpec { policy: driver.name().into(), bundle: None, split: "train".into(), config: config.clone() };
     open_run(&tmp.path().join("loop"), &spec).unwrap();
-    let driven =
-        run_episodes(&mut learner, &scenes, &data, &config, &tmp.path().join("loop"), &|_| {}).unwrap();
+    let driven = run_episodes(driver, &scenes, &data, &config, &tmp.path().join("loop"), &|_| {}).unwrap();
 
     let dataset = Dataset::open(&out).unwrap();
     let episodes: Vec<EpisodeRecord> = dataset.episodes().unwrap().map(Result::unwrap).collect();
@@ -136,7 +136,7 @@ fn dagger_records_the_learners_states_with_the_experts_labels() {
         let first = &dagger.steps[0];
         assert!(first.pose.distance(&episode.start) < 1e-12);
         let sim = Sim::new(&scene.prepared, &data, episode.start, episode.crowd.clone());
-        eval::closed_loop::Policy::begin(&mut expert, episode, &scene.prepared).unwrap();
+        expert.begin(episode, &scene.prepared).unwrap();
         let frames = [];
         let observation = Observation {
             frames: &frames,
@@ -157,6 +157,18 @@ fn dagger_records_the_learners_states_with_the_experts_labels() {
 }
 
 #[test]
+fn dagger_records_the_learners_states_with_the_experts_labels() {
+    let data = setup().1;
+    check_round(0.0, &mut GoStraight { shape: shape(&data) });
+}
+
+#[test]
+fn with_the_experts_share_at_one_the_expert_drives() {
+    let data = setup().1;
+    check_round(1.0, &mut Privileged::new(shape(&data), Privileged::lookahead_for(shape(&data), &data)));
+}
+
+#[test]
 fn a_source_with_another_grid_is_refused_and_nothing_is_written() {
     let (config, data) = setup();
     let tmp = tempfile::tempdir().unwrap();
@@ -170,12 +182,20 @@ fn a_source_with_another_grid_is_refused_and_nothing_is_written() {
         &scenes,
         &data,
         &config,
-        &Round { source: &source, number: 1, out: &out },
+        &Round { source: &source, number: 1, expert_share: 0.0, out: &out },
         &|_| {},
     )
     .unwrap_err();
     let e = format!("{e:#}");
     assert!(e.contains("manifest.json") && e.contains("grid differs"), "{e}");
+    assert!(!out.exists());
+
+    let source = tmp.path().join("good");
+    self::source(&source, &data, None);
+    let source = Dataset::open(&source).unwrap();
+    let round = Round { source: &source, number: 1, expert_share: 1.5, out: &out };
+    let e = collect(&mut learner, &scenes, &data, &config, &round, &|_| {}).unwrap_err().to_string();
+    assert!(e.contains("[0, 1], got 1.5"), "{e}");
     assert!(!out.exists());
 }
 
@@ -197,7 +217,7 @@ fn span_nav_from_a_bundle_drives_a_dagger_round() {
         &scenes,
         &data,
         &config,
-        &Round { source: &source, number: 1, out: &out },
+        &Round { source: &source, number: 1, expert_share: 0.0, out: &out },
         &|_| {},
     )
     .unwrap();
