@@ -10,9 +10,11 @@
 //! there (`Privileged`, resampled like the dataset's labels; near the goal that is the stop the
 //! learner should make). The robot then follows the learner's plan (or, with probability `β`
 //! per plan step, the expert's: DAgger's mixture policy), as in the benchmark, until that plan
-//! stops, the benchmark's step limit, or a state the expert has no plan from: a
-//! body pressed against an obstacle, where the planner's controller (its rectangular footprint)
-//! finds no admissible motion and would label a stop; the episode's record ends before it. Steps are `record_every` control steps apart,
+//! stops or the benchmark's step limit. A body pressed against an obstacle is a state the
+//! expert's controller has no motion from (its rectangular footprint overlaps what the
+//! simulator's disc only touches) and would label a stop; there the label backs away from the
+//! obstacle and then takes the geodesic route to the goal for the disc (`route_label`), and after `MAX_CONTACT_STEPS` such steps in a
+//! row the episode ends. Steps are `record_every` control steps apart,
 //! the interval of the dataset's steps and of the model's history. Every step has an occupancy
 //! label (the simulator knows the world). A DAgger episode is the episode's id with
 //! `-dagger{round}` and keeps its scene, split, task, instruction and goal.
@@ -22,8 +24,11 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use data::dataset::{Dataset, DatasetSpec, DatasetWriter, EpisodeRecord, Generator, Manifest, StepRecord};
 use data::generate::DataConfig;
-use data::planner::Outcome;
+use data::generate::PreparedScene;
+use data::planner::{Outcome, geodesic_route};
+use data::pose::Pose2;
 use data::rng::Rng;
+use data::trajectory::Trajectory;
 use data::world::crop_occupancy;
 
 use crate::closed_loop::policy::episode_seed;
@@ -39,10 +44,13 @@ pub struct DaggerCounts {
     pub steps: usize,
     /// Episodes ended by a stop (of the learner's plan, or of the expert's where it drove).
     pub stops: usize,
-    /// Episodes ended where the expert found no motion (the others ran to the step limit).
+    /// Episodes ended pressed against an obstacle (`MAX_CONTACT_STEPS` in a row, or no route
+    /// from there); the others ran to the step limit.
     pub expert_stuck: usize,
     /// Steps whose expert label is a stop (the stop rule applied to the label).
     pub stop_labels: usize,
+    /// Steps pressed against an obstacle, labelled with the geodesic route.
+    pub route_labels: usize,
 }
 
 /// A DAgger round to collect.
@@ -110,6 +118,7 @@ pub fn collect(
                 counts.stops += usize::from(record.stopped);
                 counts.expert_stuck += usize::from(record.expert_stuck);
                 counts.stop_labels += record.stop_labels;
+                counts.route_labels += record.route_labels;
                 writer.add_episode(&record.episode)?;
             }
             progress(&record.episode.episode_id);
@@ -124,6 +133,7 @@ struct DaggerEpisode {
     stopped: bool,
     expert_stuck: bool,
     stop_labels: usize,
+    route_labels: usize,
 }
 
 fn dagger_episode(
@@ -141,7 +151,8 @@ fn dagger_episode(
     expert.begin(episode, prepared)?;
     let mut sim = Sim::new(prepared, data, episode.start, episode.crowd.clone());
     let mut executes_expert = Rng::new(episode_seed(&id));
-    let (mut steps, mut stopped, mut expert_stuck, mut stop_labels) = (Vec::new(), false, false, 0);
+    let (mut steps, mut stopped, mut expert_stuck) = (Vec::new(), false, false);
+    let (mut stop_labels, mut route_labels, mut contact_in_a_row) = (0, 0, 0);
     for plan in 0..plan_limit(config, episode) {
         let frames = sim.frames(&data.cameras);
         let observation = Observation {
@@ -151,13 +162,24 @@ fn dagger_episode(
             crowd: &sim.crowd,
             scene: prepared,
         };
-        let (label, outcome) = expert.plan_run(&observation)?;
+        let (mut label, outcome) = expert.plan_run(&observation)?;
         let label_stops = stops(&label, config, episode, plan + 1)?;
         if label_stops && outcome != Outcome::Reached {
-            expert_stuck = true;
-            break;
+            // Pressed against an obstacle: the route leads away, unless the learner stays here.
+            let route = route_label(&scene.prepared, data, &sim.pose, episode.goal)?;
+            match route.filter(|_| contact_in_a_row < MAX_CONTACT_STEPS) {
+                Some(route) => label = route,
+                None => {
+                    expert_stuck = true;
+                    break;
+                }
+            }
+            contact_in_a_row += 1;
+            route_labels += 1;
+        } else {
+            contact_in_a_row = 0;
+            stop_labels += usize::from(label_stops);
         }
-        stop_labels += usize::from(label_stops);
         let planned = learner.plan(&observation)?.trajectory;
         let persons = sim.persons();
         let occupancy = crop_occupancy(&prepared.world, &sim.pose, &data.grid, &persons);
@@ -190,5 +212,63 @@ fn dagger_episode(
         goal: Some(episode.goal),
         steps,
     };
-    Ok(DaggerEpisode { episode, stopped, expert_stuck, stop_labels })
+    Ok(DaggerEpisode { episode, stopped, expert_stuck, stop_labels, route_labels })
+}
+
+/// Consecutive plan steps pressed against an obstacle that are recorded (with the recovery
+/// label) before the episode ends: enough for the follower to turn round on that label and
+/// drive clear (3-7 plans on the tiny world's walls; tested); a learner that has not turned
+/// away by then only adds copies of the same state.
+pub const MAX_CONTACT_STEPS: usize = 8;
+
+/// How far the recovery label backs away from the obstacle a body is pressed against, straight
+/// up the clearance field, before the route, metres: two waypoints, so that the point a follower
+/// steers for lies on it. A route that starts at the contact runs tangent to the obstacle, and
+/// the follower's arc towards it, which leaves along the robot's heading, would clip the
+/// obstacle again; a point well off the heading makes it turn in place first.
+const BACK_OFF: f64 = 0.5;
+
+/// The label of a state the expert's controller has no motion from: straight away from the
+/// nearest obstacle (up the clearance field's gradient) for up to `BACK_OFF` metres while the
+/// simulator's body fits, then the geodesic route to `goal` for that body (a disc of half the
+/// robot's width, with the simulator's half-cell margin; `data::planner::geodesic_route`); as
+/// poses heading along the segments, resampled like the dataset's labels. `None` where the
+/// field is flat there or no route leaves the backed-off cell.
+pub fn route_label(
+    scene: &PreparedScene,
+    data: &DataConfig,
+    pose: &Pose2,
+    goal: [f64; 2],
+) -> Result<Option<Trajectory>> {
+    // The simulator blocks a pose whose clearance, less half a cell, is under the disc's radius.
+    let clearance = &scene.planner.clearance;
+    let step = clearance.resolution;
+    let radius = data.planner.robot.width / 2.0 + step / 2.0;
+    let at = |p: [f64; 2]| clearance.at(p).unwrap_or(0.0);
+    let p = [pose.x, pose.y];
+    let (gx, gy) = (
+        at([p[0] + step, p[1]]) - at([p[0] - step, p[1]]),
+        at([p[0], p[1] + step]) - at([p[0], p[1] - step]),
+    );
+    let norm = gx.hypot(gy);
+    if norm == 0.0 {
+        return Ok(None);
+    }
+    let along = |d: f64| [p[0] + d * gx / norm, p[1] + d * gy / norm];
+    let mut length = 0.0;
+    while length < BACK_OFF && at(along(length + step / 2.0)) >= radius {
+        length += step / 2.0;
+    }
+    let backed_off = along(length);
+    let mut path = vec![p, backed_off];
+    let Some(route) = geodesic_route(clearance, radius, backed_off, goal) else {
+        return Ok(None);
+    };
+    path.extend(route.into_iter().skip(1));
+    let mut poses = vec![*pose];
+    for w in path.windows(2) {
+        poses.push(Pose2::new(w[1][0], w[1][1], (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0])));
+    }
+    let t = &data.trajectory;
+    Ok(Some(Trajectory::from_world_path(pose, &poses, t.spacing, t.waypoints)?))
 }

@@ -276,12 +276,14 @@ fn run(cli: Cli) -> Result<()> {
             )?;
             bar.finish_and_clear();
             println!(
-                "{}: {} DAgger episodes ({} steps, {} with a stop label; {} ended with a stop, {} at a state \
-                 without an expert plan and {} at the step limit) after the {} episodes of {}",
+                "{}: {} DAgger episodes ({} steps, {} labelled a stop, {} against an obstacle labelled with \
+                 the route; {} ended with a stop, {} against an obstacle and {} at the step limit) after \
+                 the {} episodes of {}",
                 out.display(),
                 counts.episodes,
                 counts.steps,
                 counts.stop_labels,
+                counts.route_labels,
                 counts.stops,
                 counts.expert_stuck,
                 counts.episodes - counts.stops - counts.expert_stuck,

@@ -9,14 +9,14 @@ use std::path::Path;
 use data::config::load_toml;
 use data::dataset::{Dataset, DatasetSpec, DatasetWriter, EpisodeRecord, Generator, StepRecord, TaskKind};
 use data::generate::{DataConfig, persons_at};
-use data::planner::Crowd;
+use data::planner::{Crowd, Outcome};
 use data::world::{crop_occupancy, render};
 use data::{Pose2, Trajectory, Waypoint};
 use eval::closed_loop::{
     ClosedLoopConfig, GoStraight, Observation, PlanShape, Policy, Privileged, RunSpec, Sim, open_run,
-    run_episodes, split_episodes,
+    run_episodes, split_episodes, stops,
 };
-use eval::dagger::{Round, collect};
+use eval::dagger::{MAX_CONTACT_STEPS, Round, collect, route_label};
 
 fn setup() -> (ClosedLoopConfig, DataConfig) {
     let mut config: ClosedLoopConfig = load_toml(&common::root().join("configs/eval/tiny.toml")).unwrap();
@@ -228,4 +228,86 @@ fn span_nav_from_a_bundle_drives_a_dagger_round() {
         assert!(record.episode_id.ends_with("-dagger1") && !record.steps.is_empty());
         assert!(record.steps.iter().all(|s| s.trajectory.first_non_finite().is_none()));
     }
+}
+
+#[test]
+fn against_a_wall_the_route_label_leads_away_where_the_expert_has_no_motion() {
+    let (config, data) = setup();
+    let scenes = split_episodes(&data, "train", Some(12), &config.success_distance);
+    let mut straight = GoStraight { shape: shape(&data) };
+    let mut expert = Privileged::new(shape(&data), Privileged::lookahead_for(shape(&data), &data));
+    let mut checked = 0;
+    for scene in &scenes {
+        for episode in &scene.episodes {
+            let prepared = &scene.prepared;
+            expert.begin(episode, prepared).unwrap();
+            let mut sim = Sim::new(prepared, &data, episode.start, episode.crowd.clone());
+            // Straight at the goal until the body is pressed against something.
+            for _ in 0..40 {
+                let o = Observation {
+                    frames: &[],
+                    pose: sim.pose,
+                    goal: episode.goal,
+                    crowd: &sim.crowd,
+                    scene: prepared,
+                };
+                let plan = straight.plan(&o).unwrap().trajectory;
+                sim.follow(
+                    &plan.to_world(&sim.pose),
+                    data.record_every,
+                    config.lookahead,
+                    config.personal_space,
+                );
+                if sim.collisions > 0 {
+                    break;
+                }
+            }
+            if sim.collisions == 0 {
+                continue;
+            }
+            let o = Observation {
+                frames: &[],
+                pose: sim.pose,
+                goal: episode.goal,
+                crowd: &sim.crowd,
+                scene: prepared,
+            };
+            let (label, outcome) = expert.plan_run(&o).unwrap();
+            if !(stops(&label, &config, episode, 1).unwrap() && outcome != Outcome::Reached) {
+                continue;
+            }
+            // Following the recovery labels (a turn in place first, where they lead behind) frees
+            // the body within the steps DAgger records: the expert can plan from there again.
+            let (pressed, collisions) = (sim.pose, sim.collisions);
+            let mut freed = false;
+            for _ in 0..MAX_CONTACT_STEPS {
+                let route = route_label(prepared, &data, &sim.pose, episode.goal).unwrap().expect("a route");
+                assert!(!stops(&route, &config, episode, 1).unwrap(), "{route:?}");
+                sim.follow(
+                    &route.to_world(&sim.pose),
+                    data.record_every,
+                    config.lookahead,
+                    config.personal_space,
+                );
+                let o = Observation {
+                    frames: &[],
+                    pose: sim.pose,
+                    goal: episode.goal,
+                    crowd: &sim.crowd,
+                    scene: prepared,
+                };
+                let (label, outcome) = expert.plan_run(&o).unwrap();
+                if !stops(&label, &config, episode, 1).unwrap() || outcome == Outcome::Reached {
+                    freed = true;
+                    break;
+                }
+            }
+            let id = &episode.episode_id;
+            let moved = sim.pose.distance(&pressed);
+            assert!(freed && moved > 0.02, "{id}: freed {freed}, moved {moved}");
+            assert_eq!(sim.collisions, collisions, "{id}: without a new contact");
+            checked += 1;
+        }
+    }
+    assert!(checked >= 2, "only {checked} episodes pressed the body against a wall");
 }

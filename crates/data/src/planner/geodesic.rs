@@ -34,6 +34,18 @@ impl PartialOrd for Open {
 /// `None` when either point lies outside the map or in a cell with less clearance, or no
 /// route connects them.
 pub fn geodesic_distance(clearance: &Map2<f64>, radius: f64, start: [f64; 2], goal: [f64; 2]) -> Option<f64> {
+    let route = geodesic_route(clearance, radius, start, goal)?;
+    Some(route.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum())
+}
+
+/// The geodesic route itself: its vertices from `start` to `goal`, pulled taut (metres; `None`
+/// as for [`geodesic_distance`]).
+pub fn geodesic_route(
+    clearance: &Map2<f64>,
+    radius: f64,
+    start: [f64; 2],
+    goal: [f64; 2],
+) -> Option<Vec<[f64; 2]>> {
     let free = |ix: usize, iy: usize| clearance.get(ix, iy) >= radius;
     let (sx, sy) = clearance.cell_of(start).filter(|&(x, y)| free(x, y))?;
     let (gx, gy) = clearance.cell_of(goal).filter(|&(x, y)| free(x, y))?;
@@ -84,24 +96,23 @@ pub fn geodesic_distance(clearance: &Map2<f64>, radius: f64, start: [f64; 2], go
     route.extend(cells.iter().skip(1).rev().skip(1).rev().map(|&c| clearance.center(c % w, c / w)));
     route.push(start);
     route.reverse();
-    Some(taut_length(clearance, radius, &route))
+    Some(taut(clearance, radius, &route))
 }
 
-/// Length of `route` pulled taut: from each kept vertex, straight to the farthest later vertex
-/// whose segment keeps `radius` of clearance.
-fn taut_length(clearance: &Map2<f64>, radius: f64, route: &[[f64; 2]]) -> f64 {
+/// `route` pulled taut: from each kept vertex, straight to the farthest later vertex whose
+/// segment keeps `radius` of clearance.
+fn taut(clearance: &Map2<f64>, radius: f64, route: &[[f64; 2]]) -> Vec<[f64; 2]> {
     let step = clearance.resolution / 2.0;
-    let mut length = 0.0;
+    let mut kept = vec![route[0]];
     let mut at = 0;
     while at + 1 < route.len() {
-        let next = (at + 1..route.len())
+        at = (at + 1..route.len())
             .rev()
             .find(|&j| j == at + 1 || segment_min_distance(clearance, route[at], route[j], step) >= radius)
             .expect("the range is not empty");
-        length += (route[next][0] - route[at][0]).hypot(route[next][1] - route[at][1]);
-        at = next;
+        kept.push(route[at]);
     }
-    length
+    kept
 }
 
 #[cfg(test)]
@@ -148,6 +159,23 @@ mod tests {
         let upper = leg(a, [2.525, 2.35]) + leg([2.525, 2.35], b);
         assert!(d > lower - 0.05 && d < upper, "{lower} < {d} < {upper}");
         assert!(d > leg(a, b) + 1.4, "{d}");
+    }
+
+    #[test]
+    fn the_route_runs_from_start_to_goal_with_clearance_around_the_wall() {
+        let map = room(&[]);
+        assert_eq!(geodesic_route(&map, 0.2, [0.8, 0.9], [4.1, 2.2]), Some(vec![[0.8, 0.9], [4.1, 2.2]]));
+        let wall: Vec<(usize, usize)> = (0..40).map(|iy| (50, iy)).collect();
+        let map = room(&wall);
+        let (a, b, r) = ([1.0, 0.5], [4.0, 0.5], 0.2);
+        let route = geodesic_route(&map, r, a, b).unwrap();
+        assert_eq!((route[0], *route.last().unwrap()), (a, b));
+        assert!(route.iter().any(|p| p[1] > 2.0 + r - 0.05), "over the wall's end: {route:?}");
+        for w in route.windows(2) {
+            assert!(segment_min_distance(&map, w[0], w[1], 0.025) >= r, "{w:?}");
+        }
+        let length: f64 = route.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
+        assert_eq!(Some(length), geodesic_distance(&map, r, a, b));
     }
 
     #[test]

@@ -44,7 +44,7 @@ pub use crowd::{Crowd, MovingDisc, Walker, Walkers};
 pub use distance::{CappedDistance, clearance, dt1d, edt};
 pub use episode::{GuidePath, Knowledge, Outcome, PlannedEpisode, PlannerMap, Profile};
 pub use footprint::{Cover, Footprint};
-pub use geodesic::geodesic_distance;
+pub use geodesic::{geodesic_distance, geodesic_route};
 pub use known::{Cell, KnownMap, ReceptiveField};
 pub use map2::{Map2, traversability};
 pub use roadmap::{
