@@ -33,8 +33,7 @@ use data::world::crop_occupancy;
 
 use crate::closed_loop::policy::episode_seed;
 use crate::closed_loop::{
-    ClosedLoopConfig, EvalEpisode, EvalScene, Observation, PlanShape, Policy, Privileged, Sim, plan_limit,
-    stops,
+    ClosedLoopConfig, EvalEpisode, EvalScene, PlanShape, Policy, Privileged, Sim, plan_limit, stops,
 };
 
 /// What a DAgger collection wrote.
@@ -155,13 +154,7 @@ fn dagger_episode(
     let (mut stop_labels, mut route_labels, mut contact_in_a_row) = (0, 0, 0);
     for plan in 0..plan_limit(config, episode) {
         let frames = sim.frames(&data.cameras);
-        let observation = Observation {
-            frames: &frames,
-            pose: sim.pose,
-            goal: episode.goal,
-            crowd: &sim.crowd,
-            scene: prepared,
-        };
+        let observation = sim.observation(&frames, episode.goal);
         let (mut label, outcome) = expert.plan_run(&observation)?;
         let label_stops = stops(&label, config, episode, plan + 1)?;
         if label_stops && outcome != Outcome::Reached {

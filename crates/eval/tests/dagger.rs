@@ -13,7 +13,7 @@ use data::planner::{Crowd, Outcome};
 use data::world::{crop_occupancy, render};
 use data::{Pose2, Trajectory, Waypoint};
 use eval::closed_loop::{
-    ClosedLoopConfig, GoStraight, Observation, PlanShape, Policy, Privileged, RunSpec, Sim, open_run,
+    ClosedLoopConfig, EvalEpisode, GoStraight, PlanShape, Policy, Privileged, RunSpec, Sim, open_run,
     run_episodes, split_episodes, stops,
 };
 use eval::dagger::{MAX_CONTACT_STEPS, Round, collect, route_label};
@@ -30,8 +30,8 @@ fn shape(data: &DataConfig) -> PlanShape {
 }
 
 /// A one-episode dataset with `data`'s grid, cameras and waypoints (`grid_x_max` changes the
-/// grid).
-fn source(dir: &Path, data: &DataConfig, grid_x_max: Option<f64>) {
+/// grid), written to `dir` and opened.
+fn source(dir: &Path, data: &DataConfig, grid_x_max: Option<f64>) -> Dataset {
     let mut grid = data.grid;
     if let Some(x) = grid_x_max {
         grid.x.max = x;
@@ -68,6 +68,7 @@ fn source(dir: &Path, data: &DataConfig, grid_x_max: Option<f64>) {
         })
         .unwrap();
     writer.finish().unwrap();
+    Dataset::open(dir).unwrap()
 }
 
 /// Collects a round with the go-straight learner and `expert_share`, and checks it against the
@@ -76,8 +77,7 @@ fn source(dir: &Path, data: &DataConfig, grid_x_max: Option<f64>) {
 fn check_round(expert_share: f64, driver: &mut dyn Policy) {
     let (config, data) = setup();
     let tmp = tempfile::tempdir().unwrap();
-    source(&tmp.path().join("source"), &data, None);
-    let source = Dataset::open(&tmp.path().join("source")).unwrap();
+    let source = source(&tmp.path().join("source"), &data, None);
     let scenes = split_episodes(&data, "train", Some(4), &config.success_distance);
     let mut learner = GoStraight { shape: shape(&data) };
     let out = tmp.path().join("aggregate");
@@ -138,13 +138,7 @@ fn check_round(expert_share: f64, driver: &mut dyn Policy) {
         let sim = Sim::new(&scene.prepared, &data, episode.start, episode.crowd.clone());
         expert.begin(episode, &scene.prepared).unwrap();
         let frames = [];
-        let observation = Observation {
-            frames: &frames,
-            pose: sim.pose,
-            goal: episode.goal,
-            crowd: &sim.crowd,
-            scene: &scene.prepared,
-        };
+        let observation = sim.observation(&frames, episode.goal);
         // (JSON numbers read back within an ulp or two: serde_json's fast float parsing.)
         let label = expert.plan_run(&observation).unwrap().0;
         for (a, b) in first.trajectory.waypoints.iter().zip(&label.waypoints) {
@@ -172,8 +166,7 @@ fn with_the_experts_share_at_one_the_expert_drives() {
 fn a_source_with_another_grid_is_refused_and_nothing_is_written() {
     let (config, data) = setup();
     let tmp = tempfile::tempdir().unwrap();
-    source(&tmp.path().join("source"), &data, Some(data.grid.x.max + 1.0));
-    let source = Dataset::open(&tmp.path().join("source")).unwrap();
+    let source = source(&tmp.path().join("source"), &data, Some(data.grid.x.max + 1.0));
     let scenes = split_episodes(&data, "train", Some(1), &config.success_distance);
     let mut learner = GoStraight { shape: shape(&data) };
     let out = tmp.path().join("aggregate");
@@ -190,9 +183,7 @@ fn a_source_with_another_grid_is_refused_and_nothing_is_written() {
     assert!(e.contains("manifest.json") && e.contains("grid differs"), "{e}");
     assert!(!out.exists());
 
-    let source = tmp.path().join("good");
-    self::source(&source, &data, None);
-    let source = Dataset::open(&source).unwrap();
+    let source = self::source(&tmp.path().join("good"), &data, None);
     let round = Round { source: &source, number: 1, expert_share: 1.5, out: &out };
     let e = collect(&mut learner, &scenes, &data, &config, &round, &|_| {}).unwrap_err().to_string();
     assert!(e.contains("[0, 1], got 1.5"), "{e}");
@@ -205,8 +196,7 @@ fn span_nav_from_a_bundle_drives_a_dagger_round() {
     config.min_step_limit = 3;
     config.step_limit_factor = 0.01;
     let tmp = tempfile::tempdir().unwrap();
-    source(&tmp.path().join("source"), &data, None);
-    let source = Dataset::open(&tmp.path().join("source")).unwrap();
+    let source = source(&tmp.path().join("source"), &data, None);
     let scenes = split_episodes(&data, "train", Some(2), &config.success_distance);
     let bundle =
         common::random_bundle(&common::root(), data.grid, tmp.path(), &burn::prelude::Device::flex());
@@ -230,6 +220,17 @@ fn span_nav_from_a_bundle_drives_a_dagger_round() {
     }
 }
 
+/// Whether the expert's plan from the robot's pose is a stop short of the goal: no motion.
+fn no_expert_motion(
+    expert: &mut Privileged,
+    sim: &Sim,
+    episode: &EvalEpisode,
+    config: &ClosedLoopConfig,
+) -> bool {
+    let (label, outcome) = expert.plan_run(&sim.observation(&[], episode.goal)).unwrap();
+    stops(&label, config, episode, 1).unwrap() && outcome != Outcome::Reached
+}
+
 #[test]
 fn against_a_wall_the_route_label_leads_away_where_the_expert_has_no_motion() {
     let (config, data) = setup();
@@ -244,13 +245,7 @@ fn against_a_wall_the_route_label_leads_away_where_the_expert_has_no_motion() {
             let mut sim = Sim::new(prepared, &data, episode.start, episode.crowd.clone());
             // Straight at the goal until the body is pressed against something.
             for _ in 0..40 {
-                let o = Observation {
-                    frames: &[],
-                    pose: sim.pose,
-                    goal: episode.goal,
-                    crowd: &sim.crowd,
-                    scene: prepared,
-                };
+                let o = sim.observation(&[], episode.goal);
                 let plan = straight.plan(&o).unwrap().trajectory;
                 sim.follow(
                     &plan.to_world(&sim.pose),
@@ -265,15 +260,7 @@ fn against_a_wall_the_route_label_leads_away_where_the_expert_has_no_motion() {
             if sim.collisions == 0 {
                 continue;
             }
-            let o = Observation {
-                frames: &[],
-                pose: sim.pose,
-                goal: episode.goal,
-                crowd: &sim.crowd,
-                scene: prepared,
-            };
-            let (label, outcome) = expert.plan_run(&o).unwrap();
-            if !(stops(&label, &config, episode, 1).unwrap() && outcome != Outcome::Reached) {
+            if !no_expert_motion(&mut expert, &sim, episode, &config) {
                 continue;
             }
             // Following the recovery labels (a turn in place first, where they lead behind) frees
@@ -289,15 +276,7 @@ fn against_a_wall_the_route_label_leads_away_where_the_expert_has_no_motion() {
                     config.lookahead,
                     config.personal_space,
                 );
-                let o = Observation {
-                    frames: &[],
-                    pose: sim.pose,
-                    goal: episode.goal,
-                    crowd: &sim.crowd,
-                    scene: prepared,
-                };
-                let (label, outcome) = expert.plan_run(&o).unwrap();
-                if !stops(&label, &config, episode, 1).unwrap() || outcome == Outcome::Reached {
+                if !no_expert_motion(&mut expert, &sim, episode, &config) {
                     freed = true;
                     break;
                 }

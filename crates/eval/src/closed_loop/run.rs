@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use super::config::{ClosedLoopConfig, plan_stops};
 use super::episodes::{EvalEpisode, EvalScene};
 use super::picture::{episode_picture, occupancy_pair};
-use super::policy::{Observation, Policy};
+use super::policy::Policy;
 use super::sim::Sim;
 use crate::episodes::EpisodeRecord;
 
@@ -170,13 +170,7 @@ fn run_episode(
     let mut occupancy: Vec<(OccupancyGrid, OccupancyGrid)> = Vec::new();
     while plans < limit {
         let frames = if policy.needs_frames() { sim.frames(&data.cameras) } else { Vec::new() };
-        let observation = Observation {
-            frames: &frames,
-            pose: sim.pose,
-            goal: episode.goal,
-            crowd: &sim.crowd,
-            scene: prepared,
-        };
+        let observation = sim.observation(&frames, episode.goal);
         let planned = policy
             .plan(&observation)
             .with_context(|| format!("episode {}, plan {plans}", episode.episode_id))?;

@@ -18,6 +18,8 @@ use data::pose::Pose2;
 use data::world::{Person, render};
 use image::RgbImage;
 
+use super::policy::Observation;
+
 /// The robot and the pedestrians during one episode.
 pub struct Sim<'a> {
     scene: &'a PreparedScene,
@@ -70,6 +72,11 @@ impl<'a> Sim<'a> {
     pub fn frames(&self, cameras: &[CameraSpec]) -> Vec<RgbImage> {
         let persons = self.persons();
         cameras.iter().map(|c| render(&self.scene.world, c, &self.pose, &persons).rgb).collect()
+    }
+
+    /// What a policy sees now: `frames` (rendered at this pose, or none) and the episode's goal.
+    pub fn observation<'o>(&'o self, frames: &'o [RgbImage], goal: [f64; 2]) -> Observation<'o> {
+        Observation { frames, pose: self.pose, goal, crowd: &self.crowd, scene: self.scene }
     }
 
     /// Smallest gap between the body and a pedestrian, metres (infinite with none).
