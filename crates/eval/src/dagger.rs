@@ -76,7 +76,7 @@ struct Harness<'a> {
 
 /// Writes `round.out`: every record of `round.source` (`DatasetWriter::append`), then one
 /// DAgger episode per episode of `scenes`, driven by `learner`. The source must have `data`'s
-/// grid, cameras and waypoints. `progress` is called with each finished episode's id. Nothing
+/// grid, cameras, waypoints, seed, and its scenes in `data`'s splits. `progress` is called with each finished episode's id. Nothing
 /// is left at `round.out` unless every episode was written.
 pub fn collect(
     learner: &mut dyn Policy,
@@ -90,6 +90,7 @@ pub fn collect(
     if !(0.0..=1.0).contains(&expert_share) {
         bail!("the expert's share of the plan steps must lie in [0, 1], got {expert_share}");
     }
+    check_scenes(source, data, scenes)?;
     let spec = DatasetSpec {
         generator: Generator { name: "span-nav eval dagger".into(), seed: source.manifest().generator.seed },
         grid: data.grid,
@@ -124,6 +125,38 @@ pub fn collect(
         }
     }
     Ok((writer.finish()?, counts))
+}
+
+/// Checks that `source` was generated from `data`'s scenes: the same generator seed, and each
+/// scene of `scenes` that the source holds in the same split. Otherwise the new episodes would
+/// carry the source's scene ids for other worlds.
+fn check_scenes(source: &Dataset, data: &DataConfig, scenes: &[EvalScene]) -> Result<()> {
+    let manifest = source.root().join(data::dataset::MANIFEST_FILE);
+    let seed = source.manifest().generator.seed;
+    if seed != data.seed {
+        bail!(
+            "{}: generated with seed {seed}, the data config with seed {}: the dataset must come from \
+             the data config the closed loop draws its scenes from",
+            manifest.display(),
+            data.seed
+        );
+    }
+    let mut splits = std::collections::HashMap::new();
+    for record in source.episodes()? {
+        let record = record?;
+        splits.entry(record.scene_id).or_insert(record.split);
+    }
+    for scene in scenes {
+        let (id, split) = (scene.prepared.scene.id(), data::generate::split_of(data, scene.prepared.scene));
+        if let Some(theirs) = splits.get(&id).filter(|theirs| *theirs != split) {
+            bail!(
+                "{}: scene {id} is in split `{theirs}`, the data config puts it in `{split}`: the dataset \
+                 must come from the data config the closed loop draws its scenes from",
+                manifest.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// One DAgger episode, its frames and occupancy already written.

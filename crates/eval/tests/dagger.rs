@@ -29,21 +29,28 @@ fn shape(data: &DataConfig) -> PlanShape {
     PlanShape { waypoints: data.trajectory.waypoints, spacing: data.trajectory.spacing }
 }
 
-/// A one-episode dataset with `data`'s grid, cameras and waypoints (`grid_x_max` changes the
-/// grid), written to `dir` and opened.
-fn source(dir: &Path, data: &DataConfig, grid_x_max: Option<f64>) -> Dataset {
-    let mut grid = data.grid;
-    if let Some(x) = grid_x_max {
-        grid.x.max = x;
-    }
-    let spec = DatasetSpec {
-        generator: Generator { name: "dagger-test".into(), seed: 1 },
-        grid,
+/// A one-episode dataset with `data`'s grid, cameras, waypoints and seed, its episode in scene
+/// `somewhere` of the training split; `edit` may change both before the dataset is written to
+/// `dir` and opened.
+fn source(dir: &Path, data: &DataConfig, edit: impl FnOnce(&mut DatasetSpec, &mut EpisodeRecord)) -> Dataset {
+    let mut spec = DatasetSpec {
+        generator: Generator { name: "dagger-test".into(), seed: data.seed },
+        grid: data.grid,
         cameras: data.cameras.clone(),
         trajectory_waypoints: data.trajectory.waypoints,
         splits: vec!["train".into(), "val".into(), "test".into()],
         samples_per_shard: 8,
     };
+    let mut episode = EpisodeRecord {
+        episode_id: "original".into(),
+        scene_id: "somewhere".into(),
+        split: "train".into(),
+        task: TaskKind::PointGoal,
+        instruction: "Go.".into(),
+        goal: Some([1.0, 0.0]),
+        steps: vec![],
+    };
+    edit(&mut spec, &mut episode);
     let mut writer = DatasetWriter::create(dir, spec).unwrap();
     let camera = &data.cameras[0];
     let frame = image::RgbImage::new(camera.width, camera.height);
@@ -56,17 +63,8 @@ fn source(dir: &Path, data: &DataConfig, grid_x_max: Option<f64>) -> Dataset {
         occupancy: None,
         pedestrians: vec![],
     };
-    writer
-        .add_episode(&EpisodeRecord {
-            episode_id: "original".into(),
-            scene_id: "somewhere".into(),
-            split: "train".into(),
-            task: TaskKind::PointGoal,
-            instruction: "Go.".into(),
-            goal: Some([1.0, 0.0]),
-            steps: vec![step],
-        })
-        .unwrap();
+    episode.steps.push(step);
+    writer.add_episode(&episode).unwrap();
     writer.finish().unwrap();
     Dataset::open(dir).unwrap()
 }
@@ -77,7 +75,7 @@ fn source(dir: &Path, data: &DataConfig, grid_x_max: Option<f64>) -> Dataset {
 fn check_round(expert_share: f64, driver: &mut dyn Policy) {
     let (config, data) = setup();
     let tmp = tempfile::tempdir().unwrap();
-    let source = source(&tmp.path().join("source"), &data, None);
+    let source = source(&tmp.path().join("source"), &data, |_, _| {});
     let scenes = split_episodes(&data, "train", Some(4), &config.success_distance);
     let mut learner = GoStraight { shape: shape(&data) };
     let out = tmp.path().join("aggregate");
@@ -163,10 +161,10 @@ fn with_the_experts_share_at_one_the_expert_drives() {
 }
 
 #[test]
-fn a_source_with_another_grid_is_refused_and_nothing_is_written() {
+fn a_source_from_another_world_is_refused_and_nothing_is_written() {
     let (config, data) = setup();
     let tmp = tempfile::tempdir().unwrap();
-    let source = source(&tmp.path().join("source"), &data, Some(data.grid.x.max + 1.0));
+    let source = source(&tmp.path().join("source"), &data, |spec, _| spec.grid.x.max += 1.0);
     let scenes = split_episodes(&data, "train", Some(1), &config.success_distance);
     let mut learner = GoStraight { shape: shape(&data) };
     let out = tmp.path().join("aggregate");
@@ -183,7 +181,22 @@ fn a_source_with_another_grid_is_refused_and_nothing_is_written() {
     assert!(e.contains("manifest.json") && e.contains("grid differs"), "{e}");
     assert!(!out.exists());
 
-    let source = self::source(&tmp.path().join("good"), &data, None);
+    let other_seed = self::source(&tmp.path().join("seed"), &data, |spec, _| spec.generator.seed += 1);
+    let round = Round { source: &other_seed, number: 1, expert_share: 0.0, out: &out };
+    let e = collect(&mut learner, &scenes, &data, &config, &round, &|_| {}).unwrap_err().to_string();
+    assert!(e.contains("manifest.json") && e.contains("generated with seed 8"), "{e}");
+
+    // The tiny config's first training scene, filed under the validation split.
+    let scene = scenes[0].prepared.scene.id();
+    let other_split = self::source(&tmp.path().join("split"), &data, |_, episode| {
+        (episode.scene_id, episode.split) = (scene.clone(), "val".into());
+    });
+    let round = Round { source: &other_split, number: 1, expert_share: 0.0, out: &out };
+    let e = collect(&mut learner, &scenes, &data, &config, &round, &|_| {}).unwrap_err().to_string();
+    assert!(e.contains(&format!("scene {scene} is in split `val`")), "{e}");
+    assert!(!out.exists());
+
+    let source = self::source(&tmp.path().join("good"), &data, |_, _| {});
     let round = Round { source: &source, number: 1, expert_share: 1.5, out: &out };
     let e = collect(&mut learner, &scenes, &data, &config, &round, &|_| {}).unwrap_err().to_string();
     assert!(e.contains("[0, 1], got 1.5"), "{e}");
@@ -196,7 +209,7 @@ fn span_nav_from_a_bundle_drives_a_dagger_round() {
     config.min_step_limit = 3;
     config.step_limit_factor = 0.01;
     let tmp = tempfile::tempdir().unwrap();
-    let source = source(&tmp.path().join("source"), &data, None);
+    let source = source(&tmp.path().join("source"), &data, |_, _| {});
     let scenes = split_episodes(&data, "train", Some(2), &config.success_distance);
     let bundle =
         common::random_bundle(&common::root(), data.grid, tmp.path(), &burn::prelude::Device::flex());
