@@ -1,30 +1,29 @@
 //! DAgger data (Ross et al., 2011; the paper collects one extra round of it): a learned policy
-//! drives the closed loop on a split's episodes, the privileged A*+VO expert labels every state
-//! it visits, and the labelled states are written, after every record of the dataset the policy
-//! was trained on, as a new dataset (`eval dagger`).
+//! drives the closed loop on a split's episodes, the privileged A*+VO expert labels every state it
+//! visits, and the labelled states are written, after every record of the dataset the policy was
+//! trained on, as a new dataset (`eval dagger`).
 //!
-//! A dataset's expert never leaves its own path, so a policy trained on it has never seen a
-//! state off that path: pressed against a wall, turned away from the route, hovering beside the
-//! goal. Here every plan step of the learner's episode becomes a step record: the cameras' frames
-//! and the occupancy at the learner's pose, and as its trajectory the plan the expert makes from
-//! there (`Privileged`, resampled like the dataset's labels; near the goal that is the stop the
-//! learner should make). The robot then follows the learner's plan (or, with probability `β`
-//! per plan step, the expert's: DAgger's mixture policy), as in the benchmark, until that plan
-//! stops or the benchmark's step limit. A body pressed against an obstacle is a state the
-//! expert's controller has no motion from (its rectangular footprint overlaps what the
-//! simulator's disc only touches) and would label a stop; there the label backs away from the
-//! obstacle and then takes the geodesic route to the goal for the disc (`route_label`), and after `MAX_CONTACT_STEPS` such steps in a
-//! row the episode ends. Steps are `record_every` control steps apart,
-//! the interval of the dataset's steps and of the model's history. Every step has an occupancy
-//! label (the simulator knows the world). A DAgger episode is the episode's id with
-//! `-dagger{round}` and keeps its scene, split, task, instruction and goal.
+//! A dataset's expert never leaves its own path, so a policy trained on it has never seen a state
+//! off that path: pressed against a wall, turned away from the route, hovering beside the goal.
+//! Here every plan step of the learner's episode becomes a step record: the cameras' frames and the
+//! occupancy at the learner's pose, and as its trajectory the plan the expert makes from there
+//! (`Privileged`, resampled like the dataset's labels; near the goal that is the stop the learner
+//! should make). The robot then follows the learner's plan (or, with probability `β` per plan step,
+//! the expert's: DAgger's mixture policy), as in the benchmark, until that plan stops or the
+//! benchmark's step limit. A body pressed against an obstacle is a state the expert's controller
+//! has no motion from (its rectangular footprint overlaps what the simulator's disc only touches)
+//! and would label a stop; there the label backs away from the obstacle and then takes the geodesic
+//! route to the goal for the disc (`route_label`), and after `MAX_CONTACT_STEPS` such steps in a
+//! row the episode ends. Steps are `record_every` control steps apart, the interval of the
+//! dataset's steps and of the model's history. Every step has an occupancy label (the simulator
+//! knows the world). A DAgger episode is the episode's id with `-dagger{round}` and keeps its
+//! scene, split, task, instruction and goal.
 
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use data::dataset::{Dataset, DatasetSpec, DatasetWriter, EpisodeRecord, Generator, Manifest, StepRecord};
-use data::generate::DataConfig;
-use data::generate::PreparedScene;
+use data::generate::{DataConfig, pedestrian_records};
 use data::planner::{Outcome, geodesic_route};
 use data::pose::Pose2;
 use data::rng::Rng;
@@ -74,10 +73,10 @@ struct Harness<'a> {
     expert_share: f64,
 }
 
-/// Writes `round.out`: every record of `round.source` (`DatasetWriter::append`), then one
-/// DAgger episode per episode of `scenes`, driven by `learner`. The source must have `data`'s
-/// grid, cameras, waypoints, seed, and its scenes in `data`'s splits. `progress` is called with each finished episode's id. Nothing
-/// is left at `round.out` unless every episode was written.
+/// Writes `round.out`: every record of `round.source` (`DatasetWriter::append`), then one DAgger
+/// episode per episode of `scenes`, driven by `learner`. The source must have `data`'s grid,
+/// cameras, waypoints, seed, and its scenes in `data`'s splits. `progress` is called with each
+/// finished episode's id. Nothing is left at `round.out` unless every episode was written.
 pub fn collect(
     learner: &mut dyn Policy,
     scenes: &[EvalScene],
@@ -191,15 +190,18 @@ fn dagger_episode(
         let (mut label, outcome) = expert.plan_run(&observation)?;
         let label_stops = stops(&label, config, episode, plan + 1)?;
         if label_stops && outcome != Outcome::Reached {
-            // Pressed against an obstacle: the route leads away, unless the learner stays here.
-            let route = route_label(&scene.prepared, data, &sim.pose, episode.goal)?;
-            match route.filter(|_| contact_in_a_row < MAX_CONTACT_STEPS) {
-                Some(route) => label = route,
-                None => {
-                    expert_stuck = true;
-                    break;
-                }
-            }
+            // Pressed against an obstacle: the recovery leads away, unless the learner has
+            // stayed here for `MAX_CONTACT_STEPS` plans already.
+            let recovery = if contact_in_a_row < MAX_CONTACT_STEPS {
+                route_label(&sim, data, episode.goal)?
+            } else {
+                None
+            };
+            let Some(recovery) = recovery else {
+                expert_stuck = true;
+                break;
+            };
+            label = recovery;
             contact_in_a_row += 1;
             route_labels += 1;
         } else {
@@ -219,7 +221,7 @@ fn dagger_episode(
                 .collect::<Result<_, _>>()?,
             trajectory: label.clone(),
             occupancy: Some(writer.add_occupancy(&occupancy)?),
-            pedestrians: persons.iter().map(|p| [p.position[0], p.position[1], p.radius]).collect(),
+            pedestrians: pedestrian_records(&persons),
         });
         let executed = if executes_expert.chance(expert_share) { &label } else { &planned };
         if stops(executed, config, episode, plan + 1)? {
@@ -256,22 +258,15 @@ const BACK_OFF: f64 = 0.5;
 
 /// The label of a state the expert's controller has no motion from: straight away from the
 /// nearest obstacle (up the clearance field's gradient) for up to `BACK_OFF` metres while the
-/// simulator's body fits, then the geodesic route to `goal` for that body (a disc of half the
-/// robot's width, with the simulator's half-cell margin; `data::planner::geodesic_route`); as
-/// poses heading along the segments, resampled like the dataset's labels. `None` where the
-/// field is flat there or no route leaves the backed-off cell.
-pub fn route_label(
-    scene: &PreparedScene,
-    data: &DataConfig,
-    pose: &Pose2,
-    goal: [f64; 2],
-) -> Result<Option<Trajectory>> {
-    // The simulator blocks a pose whose clearance, less half a cell, is under the disc's radius.
-    let clearance = &scene.planner.clearance;
+/// simulator's body fits (`Sim::clears_static`), then the geodesic route to `goal` for that body
+/// (a disc of the body's radius with the simulator's half-cell margin;
+/// `data::planner::geodesic_route`); as poses heading along the segments, resampled like the
+/// dataset's labels. `None` where the field is flat there or no route leaves the backed-off cell.
+pub fn route_label(sim: &Sim, data: &DataConfig, goal: [f64; 2]) -> Result<Option<Trajectory>> {
+    let clearance = &sim.scene().planner.clearance;
     let step = clearance.resolution;
-    let radius = data.planner.robot.width / 2.0 + step / 2.0;
     let at = |p: [f64; 2]| clearance.at(p).unwrap_or(0.0);
-    let p = [pose.x, pose.y];
+    let (pose, p) = (sim.pose, [sim.pose.x, sim.pose.y]);
     let (gx, gy) = (
         at([p[0] + step, p[1]]) - at([p[0] - step, p[1]]),
         at([p[0], p[1] + step]) - at([p[0], p[1] - step]),
@@ -282,19 +277,19 @@ pub fn route_label(
     }
     let along = |d: f64| [p[0] + d * gx / norm, p[1] + d * gy / norm];
     let mut length = 0.0;
-    while length < BACK_OFF && at(along(length + step / 2.0)) >= radius {
+    while length < BACK_OFF && sim.clears_static(along(length + step / 2.0)) {
         length += step / 2.0;
     }
     let backed_off = along(length);
     let mut path = vec![p, backed_off];
-    let Some(route) = geodesic_route(clearance, radius, backed_off, goal) else {
+    let Some(route) = geodesic_route(clearance, sim.radius() + step / 2.0, backed_off, goal) else {
         return Ok(None);
     };
     path.extend(route.into_iter().skip(1));
-    let mut poses = vec![*pose];
+    let mut poses = vec![pose];
     for w in path.windows(2) {
         poses.push(Pose2::new(w[1][0], w[1][1], (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0])));
     }
     let t = &data.trajectory;
-    Ok(Some(Trajectory::from_world_path(pose, &poses, t.spacing, t.waypoints)?))
+    Ok(Some(Trajectory::from_world_path(&pose, &poses, t.spacing, t.waypoints)?))
 }

@@ -200,10 +200,7 @@ fn run(cli: Cli) -> Result<()> {
             open_run(&out, &spec)?;
             let scenes = split_episodes(&data, &split, episodes, &config.success_distance);
             let total: usize = scenes.iter().map(|s| s.episodes.len()).sum();
-            let bar = ProgressBar::new(total as u64).with_style(
-                ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {msg} [{elapsed} < {eta}]")
-                    .expect("a valid template"),
-            );
+            let bar = episode_bar(total);
             let records = run_episodes(policy.as_mut(), &scenes, &data, &config, &out, &|r| {
                 bar.set_message(format!("{} {}", r.metrics_input.episode_id, r.end));
                 bar.inc(1);
@@ -259,10 +256,7 @@ fn run(cli: Cli) -> Result<()> {
             let source = Dataset::open(&dataset)?;
             let scenes = split_episodes(&data, &split, episodes, &config.success_distance);
             let total: usize = scenes.iter().map(|s| s.episodes.len()).sum();
-            let bar = ProgressBar::new(total as u64).with_style(
-                ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {msg} [{elapsed} < {eta}]")
-                    .expect("a valid template"),
-            );
+            let bar = episode_bar(total);
             let (manifest, counts) = dagger::collect(
                 &mut learner,
                 &scenes,
@@ -299,6 +293,14 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// A progress bar over `total` closed-loop episodes, the last one's id as its message.
+fn episode_bar(total: usize) -> ProgressBar {
+    ProgressBar::new(total as u64).with_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {msg} [{elapsed} < {eta}]")
+            .expect("a valid template"),
+    )
 }
 
 /// `--split`: one of the generated splits.

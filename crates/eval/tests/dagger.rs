@@ -281,7 +281,7 @@ fn against_a_wall_the_route_label_leads_away_where_the_expert_has_no_motion() {
             let (pressed, collisions) = (sim.pose, sim.collisions);
             let mut freed = false;
             for _ in 0..MAX_CONTACT_STEPS {
-                let route = route_label(prepared, &data, &sim.pose, episode.goal).unwrap().expect("a route");
+                let route = route_label(&sim, &data, episode.goal).unwrap().expect("a route");
                 assert!(!stops(&route, &config, episode, 1).unwrap(), "{route:?}");
                 sim.follow(
                     &route.to_world(&sim.pose),

@@ -388,6 +388,11 @@ pub fn persons_at(config: &DataConfig, obstacles: &[MovingDisc]) -> Vec<Person> 
         .collect()
 }
 
+/// People as a step record's `pedestrians`: `[x, y, radius]` in the world frame, metres.
+pub fn pedestrian_records(persons: &[Person]) -> Vec<[f64; 3]> {
+    persons.iter().map(|p| [p.position[0], p.position[1], p.radius]).collect()
+}
+
 fn record_episode(config: &DataConfig, world: &VoxelWorld, drawn: DrawnEpisode, rng: &mut Rng) -> SimEpisode {
     let DrawnEpisode { task, instruction, goal, run, .. } = drawn;
     let dt = config.planner.controller.dt;
@@ -410,7 +415,7 @@ fn record_episode(config: &DataConfig, world: &VoxelWorld, drawn: DrawnEpisode, 
             let t = &config.trajectory;
             let trajectory = Trajectory::from_world_path(&pose, &run.poses[i..], t.spacing, t.waypoints)
                 .expect("executed poses are finite and non-empty");
-            let pedestrians = persons.iter().map(|p| [p.position[0], p.position[1], p.radius]).collect();
+            let pedestrians = pedestrian_records(&persons);
             SimStep { time: i as f64 * dt, pose, pedestrians, frames, depth, trajectory, occupancy }
         })
         .collect();

@@ -107,9 +107,7 @@ impl Privileged {
         let seconds = length / (0.5 * data.planner.robot.max_speed);
         (seconds / data.planner.controller.dt).ceil() as usize
     }
-}
 
-impl Privileged {
     /// The plan and how the planner's run over the lookahead ended: `Reached` when the goal is
     /// within it; a plan that stops without reaching is the planner finding no motion (a body
     /// pressed against an obstacle, which its controller's footprint overlaps).

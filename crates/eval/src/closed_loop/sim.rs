@@ -95,16 +95,26 @@ impl<'a> Sim<'a> {
         self.robot().width / 2.0
     }
 
+    /// The scene the robot is in.
+    pub fn scene(&self) -> &'a PreparedScene {
+        self.scene
+    }
+
+    /// Whether the body centred at `p` clears the walls and objects and lies on the map: the
+    /// traversability map's distance field, less half a cell, is at least the body's radius.
+    pub fn clears_static(&self, p: [f64; 2]) -> bool {
+        let clearance = &self.scene.planner.clearance;
+        clearance.at(p).is_some_and(|d| d - clearance.resolution / 2.0 >= self.radius())
+    }
+
     /// Whether the body at `pose` overlaps a wall, an object, a pedestrian or leaves the map.
     pub fn blocked(&self, pose: &Pose2) -> bool {
-        let clearance = &self.scene.planner.clearance;
-        let wall =
-            clearance.at([pose.x, pose.y]).is_none_or(|d| d - clearance.resolution / 2.0 < self.radius());
-        wall || self
-            .crowd
-            .obstacles()
-            .iter()
-            .any(|o| (o.position[0] - pose.x).hypot(o.position[1] - pose.y) < o.radius + self.radius())
+        !self.clears_static([pose.x, pose.y])
+            || self
+                .crowd
+                .obstacles()
+                .iter()
+                .any(|o| (o.position[0] - pose.x).hypot(o.position[1] - pose.y) < o.radius + self.radius())
     }
 
     /// Follows `plan` (world-frame poses, nearest first) for `steps` control steps; returns the
