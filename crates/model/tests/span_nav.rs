@@ -135,7 +135,10 @@ fn a_head_that_reads_the_latent_reads_z_in() {
         .slice_assign([0..hidden, 0..24], Tensor::zeros([hidden, 24], &device));
     first.weight = first.weight.clone().map(|w| w.mul(keep));
     let head_on = |z: Tensor<4>| {
-        model.action_head.forward(Tensor::zeros([2, hidden], &device), Some(z.reshape([2, latent])))
+        model
+            .action_head
+            .forward(Tensor::zeros([2, hidden], &device), Some(z.reshape([2, latent])))
+            .trajectory
     };
     let z = Tensor::<4>::random([2, 4, 8, 6], Distribution::Normal(0.0, 1.0), &device);
     let given = run(&model, Forcing::Latent(Box::new(z.clone())), None, &device);

@@ -142,31 +142,7 @@ fn both_stages_keep_the_contract_and_every_loss_falls() {
     }
     // The exported bundle loads through `crates/model` alone and plans like the trained model.
     let bundle = tmp.path().join("bundle");
-    train::span::export(&s1, &bundle).unwrap();
-    let loaded = model::span_nav::load_bundle(&bundle, &burn::prelude::Device::flex()).unwrap();
-    let trained = {
-        use burn::module::Module;
-        let vlm = model::qwen3vl::Qwen3VlConfig::load(&s1.join("vlm.json")).unwrap();
-        model::span_nav::SpanNav::new(
-            &loaded.config.span_nav,
-            &vlm,
-            &loaded.config.vqvae,
-            &burn::prelude::Device::flex(),
-        )
-        .try_load_file(s1.join("model.bpk"))
-        .unwrap()
-    };
-    let plan = |m: &model::span_nav::SpanNav| {
-        let views = frame(&burn::prelude::Device::flex());
-        model::span_nav::PlannerSession::new(m, vec![1, 2, 3], 0).step(&views, &[4]).unwrap().trajectory
-    };
-    let (a, b) = (plan(&loaded.model), plan(&trained));
-    assert_eq!(a.len(), 8);
-    for (wa, wb) in a.iter().zip(&b) {
-        for k in 0..3 {
-            assert!((wa[k] - wb[k]).abs() < 1e-5, "{a:?} vs {b:?}");
-        }
-    }
+    let loaded = export_plans_like_the_run(&s1, &bundle);
     // Raw camera frames through the bundle's processor, as a robot would send them.
     let camera = image::RgbImage::from_fn(16, 16, |x, y| image::Rgb([(x * 16) as u8, (y * 16) as u8, 128]));
     let mut session = model::span_nav::PlannerSession::new(&loaded.model, vec![1, 2], 0);
@@ -182,6 +158,54 @@ fn both_stages_keep_the_contract_and_every_loss_falls() {
     assert!(records[0].get("latent").is_none(), "stage 2 has no latent loss");
     assert!(records[0]["occ"].is_number() && records[0]["act"].is_number());
     assert_eq!(fs::read(s1.join("tokenizer.json")).unwrap(), fs::read(s2.join("tokenizer.json")).unwrap());
+}
+
+/// Exports `run` into `bundle`, loads it through `crates/model` alone and checks that it plans
+/// like the run's own checkpoint.
+fn export_plans_like_the_run(run: &Path, bundle: &Path) -> model::span_nav::Bundle {
+    train::span::export(run, bundle).unwrap();
+    let loaded = model::span_nav::load_bundle(bundle, &burn::prelude::Device::flex()).unwrap();
+    let trained = {
+        use burn::module::Module;
+        let vlm = model::qwen3vl::Qwen3VlConfig::load(&run.join("vlm.json")).unwrap();
+        model::span_nav::SpanNav::new(
+            &loaded.config.span_nav,
+            &vlm,
+            &loaded.config.vqvae,
+            &burn::prelude::Device::flex(),
+        )
+        .try_load_file(run.join("model.bpk"))
+        .unwrap()
+    };
+    let plan = |m: &model::span_nav::SpanNav| {
+        let views = frame(&burn::prelude::Device::flex());
+        model::span_nav::PlannerSession::new(m, vec![1, 2, 3], 0).step(&views, &[4]).unwrap().trajectory
+    };
+    let (a, b) = (plan(&loaded.model), plan(&trained));
+    assert_eq!(a.len(), 8);
+    for (wa, wb) in a.iter().zip(&b) {
+        for k in 0..3 {
+            assert!((wa[k] - wb[k]).abs() < 1e-5, "{a:?} vs {b:?}");
+        }
+    }
+    loaded
+}
+
+#[test]
+fn a_multi_mode_head_trains_on_its_two_terms_and_exports() {
+    let _guard = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let config = write_config(tmp.path(), 6, "modes = 3\n");
+    let s1 = tmp.path().join("s1");
+    run(&args(StageKind::One, Some(config), &s1, None, None, false)).unwrap();
+    for record in train_records(&s1) {
+        // The scores' cross entropy over three modes starts near ln 3 and cannot be negative.
+        let mode = record["act_mode"].as_f64().unwrap();
+        assert!((0.0..5.0).contains(&mode), "{record}");
+        assert!(record["act"].as_f64().unwrap().is_finite());
+    }
+    let loaded = export_plans_like_the_run(&s1, &tmp.path().join("bundle"));
+    assert_eq!(loaded.config.span_nav.action_head.modes, 3);
 }
 
 #[test]

@@ -87,6 +87,10 @@ pub struct ActionHeadConfig {
     /// `E_act`, a path around O2H and the LLM that the paper does not have (docs/span-nav.md).
     /// Needs the spatial input, so `occupancy` and `cot`.
     pub reads_latent: bool,
+    /// `K`: trajectories the head predicts, each with a score; the plan is the best-scored one.
+    /// 1 (the paper's single regressed plan) by default; with more, `L_act` is the best mode's
+    /// error plus the cross entropy of the scores against it (winner takes all; docs/span-nav.md).
+    pub modes: usize,
 }
 
 impl Default for SpanNavConfig {
@@ -120,7 +124,7 @@ impl Default for ProjectorConfig {
 
 impl Default for ActionHeadConfig {
     fn default() -> Self {
-        Self { hidden: 256, layers: 3, reads_latent: false }
+        Self { hidden: 256, layers: 3, reads_latent: false, modes: 1 }
     }
 }
 
@@ -141,6 +145,7 @@ impl Validate for SpanNavConfig {
             ("projector.parts", self.projector.parts),
             ("action_head.hidden", self.action_head.hidden),
             ("action_head.layers", self.action_head.layers),
+            ("action_head.modes", self.action_head.modes),
         ] {
             require_count(key, value)?;
         }
@@ -195,6 +200,9 @@ mod tests {
         assert_eq!(c.validate().unwrap_err().key, "history.floor");
         let c = SpanNavConfig { spatial_tokens: 0, ..SpanNavConfig::default() };
         assert_eq!(c.validate().unwrap_err().key, "spatial_tokens");
+        let mut c = SpanNavConfig::default();
+        c.action_head.modes = 0;
+        assert_eq!(c.validate().unwrap_err().key, "action_head.modes");
         let mut c = SpanNavConfig { cot: false, ..SpanNavConfig::default() };
         c.action_head.reads_latent = true;
         assert_eq!(c.validate().unwrap_err().key, "action_head.reads_latent");

@@ -18,4 +18,5 @@ pub use model::{
     Forcing, FrameTokens, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, QaInput, QaOutput, SpanNav,
 };
 pub use planner::{Plan, PlannerSession};
+pub use projector::ActionModes;
 pub use prompt::{nav_prefix, nav_suffix, qa_prompt, step_goal, step_suffix};

@@ -22,7 +22,7 @@ use occ_vqvae::model::{OccVqVae, VqVaeConfig};
 
 use super::config::{SpanNavConfig, SpatialMode};
 use super::history::pool_matrix;
-use super::projector::{ActionHead, HiddenToOcc, OccToHidden, learned};
+use super::projector::{ActionHead, ActionModes, HiddenToOcc, OccToHidden, learned};
 use super::sequence::{Layout, Markers, Segment, Slot};
 use crate::qwen3vl::position::VisualTokens;
 use crate::qwen3vl::text::{DeepStackInput, KvCache};
@@ -113,8 +113,10 @@ pub enum Forcing {
 /// What a navigation forward returns.
 #[derive(Debug, Clone)]
 pub struct NavOutput {
-    /// `[B, M, 3]`: `(x, y, θ)` per waypoint in the robot frame.
+    /// `[B, M, 3]`: `(x, y, θ)` per waypoint in the robot frame (the best-scored mode's).
     pub trajectory: Tensor<3>,
+    /// With `action_head.modes > 1`: every mode's plan and score.
+    pub modes: Option<ActionModes>,
     /// `[B, C_z, x, y]`: `H2O(h_out)` (absent without occupancy).
     pub z_out: Option<Tensor<4>>,
     /// `[B, Z, X, Y]`: `Dec(z_out)` (of its quantization in the discrete variant).
@@ -191,7 +193,7 @@ impl SpanNav {
             action_query: learned(1, hidden, device),
             view_embed: zeros(config.views),
             time_embed: zeros(config.history.max_age + 1),
-            action_head: ActionHead::new(head_input, a.hidden, a.layers, config.waypoints, device),
+            action_head: ActionHead::new(head_input, a.hidden, a.layers, config.waypoints, a.modes, device),
             config: config.clone(),
             latent,
         }
@@ -531,8 +533,10 @@ impl SpanNav {
         let action_col = s - 1;
         let Some(spatial) = &self.spatial else {
             let h = self.run(&e, 0..s, None, None);
+            let action = self.action_head.forward(h.narrow(1, action_col, 1).reshape([b, hidden]), None);
             return Ok(NavOutput {
-                trajectory: self.action_head.forward(h.narrow(1, action_col, 1).reshape([b, hidden]), None),
+                trajectory: action.trajectory,
+                modes: action.modes,
                 z_out: None,
                 occupancy_logits: None,
                 z_target: None,
@@ -548,8 +552,10 @@ impl SpanNav {
             let h = self.run(&e, 0..s, None, None);
             let (z_out, logits, vq_loss, _) =
                 self.predict_spatial(spatial, h.clone().narrow(1, query_start, n));
+            let action = self.action_head.forward(h.narrow(1, action_col, 1).reshape([b, hidden]), None);
             return Ok(NavOutput {
-                trajectory: self.action_head.forward(h.narrow(1, action_col, 1).reshape([b, hidden]), None),
+                trajectory: action.trajectory,
+                modes: action.modes,
                 z_out: Some(z_out),
                 occupancy_logits: Some(logits),
                 z_target,
@@ -602,11 +608,13 @@ impl SpanNav {
             }
         };
         let (z_out, logits, vq_loss, _) = predicted;
+        let action = self.action_head.forward(
+            e_act.reshape([b, hidden]),
+            self.config.action_head.reads_latent.then(|| z_in.reshape([b as i32, -1])),
+        );
         Ok(NavOutput {
-            trajectory: self.action_head.forward(
-                e_act.reshape([b, hidden]),
-                self.config.action_head.reads_latent.then(|| z_in.reshape([b as i32, -1])),
-            ),
+            trajectory: action.trajectory,
+            modes: action.modes,
             z_out: Some(z_out),
             occupancy_logits: Some(logits),
             z_target,

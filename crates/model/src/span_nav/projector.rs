@@ -182,25 +182,69 @@ impl HiddenToOcc {
 
 /// The action head: `E_act [B, hidden]`, beside it the latent `z_in` `[B, C_z · x · y]` when it
 /// reads it, → trajectory `[B, M, 3]` through `layers` linear layers with GELU between them.
+///
+/// With `modes = K > 1` (not in the paper; `docs/span-nav.md`) the last layer gives `K` trajectories
+/// and a score for each, and the plan is the best-scored one: a multiple-trajectory head (Cui et
+/// al. 2019) whose modes can each keep one way around an obstacle, where a single L2-regressed
+/// plan is the mean of left and right.
 #[derive(Module, Debug)]
 pub struct ActionHead {
     pub layers: Vec<Linear>,
     #[module(skip)]
     waypoints: usize,
+    #[module(skip)]
+    modes: usize,
+}
+
+/// What the action head predicts.
+pub struct ActionOutput {
+    /// `[B, M, 3]`: the plan, `(x, y, θ)` per waypoint (with several modes, the best-scored one's).
+    pub trajectory: Tensor<3>,
+    /// With `K > 1` modes: every mode's plan and score.
+    pub modes: Option<ActionModes>,
+}
+
+/// A multiple-trajectory head's modes.
+#[derive(Debug, Clone)]
+pub struct ActionModes {
+    /// `[B, K, M, 3]`: each mode's plan.
+    pub trajectories: Tensor<4>,
+    /// `[B, K]`: each mode's score, the unnormalised log-probability that it is the one to follow.
+    pub logits: Tensor<2>,
+}
+
+impl ActionModes {
+    /// `[B, M, 3]`: the plan of each row's best-scored mode (the first of equal scores).
+    pub fn best(&self) -> Tensor<3> {
+        let [b, _, m, _] = self.trajectories.dims();
+        let index = self.logits.clone().argmax(1).reshape([b, 1, 1, 1]).expand([b, 1, m, 3]);
+        self.trajectories.clone().gather(1, index).reshape([b, m, 3])
+    }
 }
 
 impl ActionHead {
-    /// `input`: the width of what it reads (`hidden`, or `hidden + C_z · x · y` with the latent).
-    pub fn new(input: usize, width: usize, layers: usize, waypoints: usize, device: &Device) -> Self {
-        let sizes: Vec<usize> = std::iter::once(input)
-            .chain(std::iter::repeat_n(width, layers - 1))
-            .chain([waypoints * 3])
-            .collect();
-        Self { layers: sizes.windows(2).map(|w| linear(w[0], w[1], true, device)).collect(), waypoints }
+    /// `input`: the width of what it reads (`hidden`, or `hidden + C_z · x · y` with the latent);
+    /// `modes`: the trajectories it predicts (≥ 1).
+    pub fn new(
+        input: usize,
+        width: usize,
+        layers: usize,
+        waypoints: usize,
+        modes: usize,
+        device: &Device,
+    ) -> Self {
+        let out = if modes == 1 { waypoints * 3 } else { modes * (waypoints * 3 + 1) };
+        let sizes: Vec<usize> =
+            std::iter::once(input).chain(std::iter::repeat_n(width, layers - 1)).chain([out]).collect();
+        Self {
+            layers: sizes.windows(2).map(|w| linear(w[0], w[1], true, device)).collect(),
+            waypoints,
+            modes,
+        }
     }
 
     /// `e_act [B, hidden]`, `latent [B, C_z · x · y]` (for a head that reads it).
-    pub fn forward(&self, e_act: Tensor<2>, latent: Option<Tensor<2>>) -> Tensor<3> {
+    pub fn forward(&self, e_act: Tensor<2>, latent: Option<Tensor<2>>) -> ActionOutput {
         let b = e_act.dims()[0];
         let last = self.layers.len() - 1;
         let mut x = match latent {
@@ -213,7 +257,15 @@ impl ActionHead {
                 x = gelu(x);
             }
         }
-        x.reshape([b, self.waypoints, 3])
+        let (k, m) = (self.modes, self.waypoints);
+        if k == 1 {
+            return ActionOutput { trajectory: x.reshape([b, m, 3]), modes: None };
+        }
+        let modes = ActionModes {
+            trajectories: x.clone().narrow(1, 0, k * m * 3).reshape([b, k, m, 3]),
+            logits: x.narrow(1, k * m * 3, k),
+        };
+        ActionOutput { trajectory: modes.best(), modes: Some(modes) }
     }
 }
 
@@ -234,8 +286,29 @@ mod tests {
             let back = HiddenToOcc::new(latent, 24, shape, &device).forward(h);
             assert_eq!(back.dims(), [2, 4, 6, 5]);
         }
-        let t = ActionHead::new(24, 32, 3, 8, &device).forward(Tensor::zeros([2, 24], &device), None);
-        assert_eq!(t.dims(), [2, 8, 3]);
+        let t = ActionHead::new(24, 32, 3, 8, 1, &device).forward(Tensor::zeros([2, 24], &device), None);
+        assert_eq!(t.trajectory.dims(), [2, 8, 3]);
+        assert!(t.modes.is_none());
+        let t = ActionHead::new(24, 32, 3, 8, 3, &device).forward(Tensor::zeros([2, 24], &device), None);
+        let modes = t.modes.expect("three modes");
+        assert_eq!(
+            (t.trajectory.dims(), modes.trajectories.dims(), modes.logits.dims()),
+            ([2, 8, 3], [2, 3, 8, 3], [2, 3])
+        );
+    }
+
+    #[test]
+    fn the_plan_is_the_best_scored_mode() {
+        let device = Device::flex();
+        // [B = 2, K = 3, M = 1, 3]: mode k of row r is (10 r + k, 0, 0).
+        let values: Vec<f32> =
+            (0..2).flat_map(|r| (0..3).flat_map(move |k| [(10 * r + k) as f32, 0.0, 0.0])).collect();
+        let modes = ActionModes {
+            trajectories: Tensor::<4>::from_data(TensorData::new(values, [2, 3, 1, 3]), &device),
+            logits: Tensor::<2>::from_floats([[0.0, 2.0, 1.0], [5.0, -1.0, 5.0]], &device),
+        };
+        // Row 0 takes mode 1; row 1's tie between modes 0 and 2 goes to the first.
+        assert_eq!(to_host(modes.best()), [1.0, 0.0, 0.0, 10.0, 0.0, 0.0]);
     }
 
     /// O2H then H2O as an autoencoder through one token.

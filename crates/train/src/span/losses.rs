@@ -1,12 +1,13 @@
 //! The stage losses (paper §3.2–3.4): `L_occ` = BCE + Lovász hinge on the decoded occupancy of the
 //! annotated rows only, `L_latent = mean ‖Enc(O_GT) − z_out‖²` (target detached) over them,
-//! `L_act = mean over rows and waypoints of ‖T_GT − T‖²`, `L_qa` = cross entropy over answer
-//! tokens. Rows without occupancy are never selected, so their missing labels enter no
+//! `L_act = mean over rows and waypoints of ‖T_GT − T‖²` (with a multiple-trajectory head, the
+//! best mode's error plus the scores' cross entropy against that mode), `L_qa` = cross entropy
+//! over answer tokens. Rows without occupancy are never selected, so their missing labels enter no
 //! gradient.
 
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
-use model::span_nav::{NavOutput, Occupancy, QaOutput};
+use model::span_nav::{ActionModes, NavOutput, Occupancy, QaOutput};
 use occ_vqvae::loss::{bce_with_logits, lovasz_hinge};
 
 use crate::config::StageLossWeights;
@@ -64,6 +65,22 @@ pub fn action_loss(predicted: &Tensor<3>, target: &Tensor<3>) -> Tensor<1> {
     (predicted.clone() - target.clone()).powi_scalar(2).sum_dim(2).mean().reshape([1])
 }
 
+/// A multiple-trajectory head's `L_act` as two terms, winner takes all: each row's error is its
+/// closest mode's (`action_loss` per mode; the other modes get no gradient), and the scores learn
+/// which mode that is by cross entropy. Returns `(regression, mode cross entropy)`, row means.
+pub fn multi_mode_action_loss(modes: &ActionModes, target: &Tensor<3>) -> (Tensor<1>, Tensor<1>) {
+    let [b, k, _, _] = modes.trajectories.dims();
+    let errors = (modes.trajectories.clone() - target.clone().unsqueeze_dim::<4>(1))
+        .powi_scalar(2)
+        .sum_dim(3)
+        .mean_dim(2)
+        .reshape([b, k]);
+    let winner = errors.clone().detach().argmin(1);
+    let regression = errors.gather(1, winner.clone()).mean().reshape([1]);
+    let cross_entropy = log_softmax(modes.logits.clone(), 1).gather(1, winner).mean().neg().reshape([1]);
+    (regression, cross_entropy)
+}
+
 /// `L_qa`: mean cross entropy of the answer tokens.
 pub fn qa_loss(qa: &QaOutput) -> Tensor<1> {
     let device = qa.logits.device();
@@ -82,7 +99,13 @@ pub fn stage_loss(
     trajectories: &Tensor<3>,
     qa: Option<&QaOutput>,
 ) -> Losses {
-    let mut terms = vec![("act", action_loss(&nav.trajectory, trajectories), weights.act)];
+    let mut terms = match &nav.modes {
+        None => vec![("act", action_loss(&nav.trajectory, trajectories), weights.act)],
+        Some(modes) => {
+            let (regression, cross_entropy) = multi_mode_action_loss(modes, trajectories);
+            vec![("act", regression, weights.act), ("act_mode", cross_entropy, weights.act)]
+        }
+    };
     if let (Some(logits), Some(z_out)) = (&nav.occupancy_logits, &nav.z_out) {
         terms.push(("occ", occupancy_loss(logits, occupancy), weights.occ));
         if kind == StageKind::One {
@@ -138,5 +161,75 @@ mod tests {
         };
         let want = (2f32.ln() + (1.0 + 2f32.exp()).ln() - 0.0) / 2.0;
         assert!((qa_loss(&qa).into_scalar::<f32>() - want).abs() < 1e-6);
+    }
+
+    fn modes(trajectories: [[[f32; 3]; 2]; 2], logits: [[f32; 2]; 2], device: &Device) -> ActionModes {
+        ActionModes {
+            trajectories: Tensor::<3>::from_floats(trajectories, device).reshape([2, 2, 1, 3]).require_grad(),
+            logits: Tensor::<2>::from_floats(logits, device),
+        }
+    }
+
+    #[test]
+    fn the_multi_mode_loss_is_the_closest_modes_error_and_the_scores_cross_entropy() {
+        let device = Device::flex().autodiff();
+        // Row 0: errors 1 and 9 (mode 0 is closest); row 1: errors 4 and 1 (mode 1).
+        let m = modes(
+            [[[1.0, 0.0, 0.0], [0.0, 3.0, 0.0]], [[2.0, 0.0, 0.0], [0.0, 0.0, 1.0]]],
+            [[0.0, 1.0], [0.0, 0.0]],
+            &device,
+        );
+        let target = Tensor::<3>::zeros([2, 1, 3], &device);
+        let (regression, cross_entropy) = multi_mode_action_loss(&m, &target);
+        let want = ((1.0 + 1f32.exp()).ln() + 2f32.ln()) / 2.0;
+        assert!((cross_entropy.into_scalar::<f32>() - want).abs() < 1e-6);
+        assert_eq!(regression.clone().into_scalar::<f32>(), 1.0);
+        // Only the closest mode of each row is pulled towards the label.
+        let grad =
+            m.trajectories.grad(&regression.backward()).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(grad, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+    }
+
+    /// The `y` of the head's plan and of its modes for one input after `steps` AdamW steps on labels
+    /// that go left (`y = 1`) for half the rows and right (`y = −1`) for the other half.
+    fn trained_on_left_or_right(modes: usize, steps: usize) -> (f32, Vec<f32>) {
+        use burn::optim::{AdamWConfig, GradientsParams};
+        use model::span_nav::projector::ActionHead;
+        let device = Device::flex().autodiff();
+        device.seed(5);
+        let input = Tensor::<2>::random([1, 8], burn::tensor::Distribution::Normal(0.0, 1.0), &device)
+            .repeat_dim(0, 8);
+        let sides: Vec<f32> = (0..8).flat_map(|r| [0.0, if r % 2 == 0 { 1.0 } else { -1.0 }, 0.0]).collect();
+        let target = Tensor::<3>::from_data(TensorData::new(sides, [8, 1, 3]), &device);
+        let mut head = ActionHead::new(8, 16, 2, 1, modes, &device);
+        let mut optimizer = AdamWConfig::new().with_weight_decay(0.0).init();
+        let loss = |head: &ActionHead| {
+            let out = head.forward(input.clone(), None);
+            match &out.modes {
+                None => action_loss(&out.trajectory, &target),
+                Some(m) => {
+                    let (regression, cross_entropy) = multi_mode_action_loss(m, &target);
+                    regression + cross_entropy
+                }
+            }
+        };
+        for _ in 0..steps {
+            let grads = GradientsParams::from_grads(loss(&head).backward(), &head);
+            head = optimizer.step(1e-2, head, grads);
+        }
+        let out = head.forward(input.narrow(0, 0, 1), None);
+        let y = |t: Tensor<3>| t.narrow(2, 1, 1).into_data().try_to_vec::<f32>().unwrap();
+        let mode_ys = out.modes.map(|m| y(m.trajectories.reshape([1, modes, 3]))).unwrap_or_default();
+        (y(out.trajectory)[0], mode_ys)
+    }
+
+    #[test]
+    fn one_regressed_plan_averages_left_and_right_where_two_modes_keep_both() {
+        let (single, _) = trained_on_left_or_right(1, 300);
+        assert!(single.abs() < 0.05, "the single plan is the mean, y = {single}");
+        let (plan, mut ys) = trained_on_left_or_right(2, 300);
+        ys.sort_by(f32::total_cmp);
+        assert!((ys[0] + 1.0).abs() < 0.05 && (ys[1] - 1.0).abs() < 0.05, "modes at y = {ys:?}");
+        assert!((plan.abs() - 1.0).abs() < 0.05, "the plan commits to one side, y = {plan}");
     }
 }

@@ -502,7 +502,7 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
     setup.run.write_report(&report)?;
     let series = crate::plot::train_series(
         &setup.run.root().join(crate::run_dir::METRICS_FILE),
-        &["loss", "occ", "latent", "act", "qa", "vq"],
+        &["loss", "occ", "latent", "act", "act_mode", "qa", "vq"],
     )?;
     crate::plot::loss_curves(&series, &setup.run.root().join(LOSS_PLOT))?;
     Ok(report)
