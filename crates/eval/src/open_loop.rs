@@ -12,7 +12,8 @@
 use std::collections::BTreeMap;
 
 use anyhow::{Context, Result, bail};
-use data::dataset::{Dataset, EpisodeRecord};
+use data::dataset::{Dataset, EpisodeRecord, StepRecord};
+use image::RgbImage;
 use model::span_nav::{Bundle, PlannerSession, nav_prefix, step_suffix};
 use serde::Serialize;
 
@@ -143,11 +144,21 @@ pub fn score(
 /// SPAN-Nav's plans for a recorded episode: one planner session (the training prompt) fed the
 /// recorded frames of `dataset`, with the goal restated from each step's pose as in training.
 pub fn plan_recorded(bundle: &Bundle, dataset: &Dataset, episode: &EpisodeRecord) -> Result<Vec<Waypoints>> {
+    plan_with_frames(bundle, episode, |_, step| Ok(dataset.load_step_frames(step)?))
+}
+
+/// SPAN-Nav's plans for a recorded episode as `plan_recorded` makes them, with step `i`'s frames
+/// (one per camera) given by `frames(i, step)` in place of the recorded ones.
+pub fn plan_with_frames(
+    bundle: &Bundle,
+    episode: &EpisodeRecord,
+    mut frames: impl FnMut(usize, &StepRecord) -> Result<Vec<RgbImage>>,
+) -> Result<Vec<Waypoints>> {
     let prefix = bundle.tokenizer.encode(&nav_prefix(&episode.instruction))?;
     let mut session = PlannerSession::new(&bundle.model, prefix, episode_seed(&episode.episode_id));
     let mut plans = Vec::with_capacity(episode.steps.len());
     for (index, step) in episode.steps.iter().enumerate() {
-        let frames = dataset.load_step_frames(step)?;
+        let frames = frames(index, step)?;
         let suffix = step_suffix(&bundle.config.span_nav, episode.task, episode.goal, &step.pose);
         let plan = session
             .step_images(&frames, &bundle.tokenizer.encode(&suffix)?, &bundle.processor)

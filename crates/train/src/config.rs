@@ -95,11 +95,15 @@ pub struct StageLossWeights {
     pub qa: f64,
     /// The VQ loss of the discrete variant.
     pub vq: f64,
+    /// With a multiple-trajectory head (`action_head.modes > 1`): `ε`, the weight of the other
+    /// modes' mean error beside the closest mode's in `L_act` (relaxed winner-takes-all; 0 trains
+    /// only the closest mode).
+    pub other_modes: f64,
 }
 
 impl Default for StageLossWeights {
     fn default() -> Self {
-        Self { occ: 1.0, latent: 1.0, act: 1.0, qa: 1.0, vq: 1.0 }
+        Self { occ: 1.0, latent: 1.0, act: 1.0, qa: 1.0, vq: 1.0, other_modes: 0.0 }
     }
 }
 
@@ -274,6 +278,7 @@ impl Validate for StageRun {
             ("loss.act", l.act),
             ("loss.qa", l.qa),
             ("loss.vq", l.vq),
+            ("loss.other_modes", l.other_modes),
         ])?;
         data::config::require_positive("head_lr", self.head_lr)?;
         if !(0.0..=1.0).contains(&self.mirror) {

@@ -195,7 +195,7 @@ fn export_plans_like_the_run(run: &Path, bundle: &Path) -> model::span_nav::Bund
 fn a_multi_mode_head_trains_on_its_two_terms_and_exports() {
     let _guard = serial();
     let tmp = tempfile::tempdir().unwrap();
-    let config = write_config(tmp.path(), 6, "modes = 3\n");
+    let config = write_config(tmp.path(), 6, "modes = 3\n[stage1.loss]\nother_modes = 0.1\n");
     let s1 = tmp.path().join("s1");
     run(&args(StageKind::One, Some(config), &s1, None, None, false)).unwrap();
     for record in train_records(&s1) {

@@ -66,9 +66,14 @@ pub fn action_loss(predicted: &Tensor<3>, target: &Tensor<3>) -> Tensor<1> {
 }
 
 /// A multiple-trajectory head's `L_act` as two terms, winner takes all: each row's error is its
-/// closest mode's (`action_loss` per mode; the other modes get no gradient), and the scores learn
-/// which mode that is by cross entropy. Returns `(regression, mode cross entropy)`, row means.
-pub fn multi_mode_action_loss(modes: &ActionModes, target: &Tensor<3>) -> (Tensor<1>, Tensor<1>) {
+/// closest mode's (`action_loss` per mode) plus `other_modes` (`ε`) times the mean error of its
+/// other modes (with `ε = 0` they get no gradient from the row), and the scores learn which mode
+/// is closest by cross entropy. Returns `(regression, mode cross entropy)`, row means.
+pub fn multi_mode_action_loss(
+    modes: &ActionModes,
+    target: &Tensor<3>,
+    other_modes: f64,
+) -> (Tensor<1>, Tensor<1>) {
     let [b, k, _, _] = modes.trajectories.dims();
     let errors = (modes.trajectories.clone() - target.clone().unsqueeze_dim::<4>(1))
         .powi_scalar(2)
@@ -76,9 +81,15 @@ pub fn multi_mode_action_loss(modes: &ActionModes, target: &Tensor<3>) -> (Tenso
         .mean_dim(2)
         .reshape([b, k]);
     let winner = errors.clone().detach().argmin(1);
-    let regression = errors.gather(1, winner.clone()).mean().reshape([1]);
+    let closest = errors.clone().gather(1, winner.clone()).mean();
+    let regression = if other_modes == 0.0 {
+        closest
+    } else {
+        let others = (errors.sum() - closest.clone().mul_scalar(b as f64)).div_scalar((b * (k - 1)) as f64);
+        closest + others.mul_scalar(other_modes)
+    };
     let cross_entropy = log_softmax(modes.logits.clone(), 1).gather(1, winner).mean().neg().reshape([1]);
-    (regression, cross_entropy)
+    (regression.reshape([1]), cross_entropy)
 }
 
 /// `L_qa`: mean cross entropy of the answer tokens.
@@ -102,7 +113,8 @@ pub fn stage_loss(
     let mut terms = match &nav.modes {
         None => vec![("act", action_loss(&nav.trajectory, trajectories), weights.act)],
         Some(modes) => {
-            let (regression, cross_entropy) = multi_mode_action_loss(modes, trajectories);
+            let (regression, cross_entropy) =
+                multi_mode_action_loss(modes, trajectories, weights.other_modes);
             vec![("act", regression, weights.act), ("act_mode", cross_entropy, weights.act)]
         }
     };
@@ -180,7 +192,7 @@ mod tests {
             &device,
         );
         let target = Tensor::<3>::zeros([2, 1, 3], &device);
-        let (regression, cross_entropy) = multi_mode_action_loss(&m, &target);
+        let (regression, cross_entropy) = multi_mode_action_loss(&m, &target, 0.0);
         let want = ((1.0 + 1f32.exp()).ln() + 2f32.ln()) / 2.0;
         assert!((cross_entropy.into_scalar::<f32>() - want).abs() < 1e-6);
         assert_eq!(regression.clone().into_scalar::<f32>(), 1.0);
@@ -188,6 +200,12 @@ mod tests {
         let grad =
             m.trajectories.grad(&regression.backward()).unwrap().into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(grad, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+        // Relaxed: the other modes' errors (9 and 4) enter at weight 0.1, and their gradient too.
+        let (relaxed, _) = multi_mode_action_loss(&m, &target, 0.1);
+        assert!((relaxed.clone().into_scalar::<f32>() - (1.0 + 0.1 * 6.5)).abs() < 1e-6);
+        let grad = m.trajectories.grad(&relaxed.backward()).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        let want = [1.0, 0.0, 0.0, 0.0, 0.3, 0.0, 0.2, 0.0, 0.0, 0.0, 0.0, 1.0];
+        assert!(grad.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-6), "{grad:?}");
     }
 
     /// The `y` of the head's plan and of its modes for one input after `steps` AdamW steps on labels
@@ -208,7 +226,7 @@ mod tests {
             match &out.modes {
                 None => action_loss(&out.trajectory, &target),
                 Some(m) => {
-                    let (regression, cross_entropy) = multi_mode_action_loss(m, &target);
+                    let (regression, cross_entropy) = multi_mode_action_loss(m, &target, 0.0);
                     regression + cross_entropy
                 }
             }
