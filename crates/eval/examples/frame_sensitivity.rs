@@ -17,7 +17,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use data::dataset::{Dataset, EpisodeRecord};
-use eval::open_loop::{Waypoints, act_loss, labels, plan_with_frames};
+use eval::open_loop::{Waypoints, act_loss, labels, plan_recorded, plan_with_frames};
 use image::{Rgb, RgbImage};
 use model::span_nav::load_bundle;
 
@@ -38,10 +38,11 @@ fn moved(a: &Waypoints, b: &Waypoints) -> f64 {
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let [bundle, dataset, rest @ ..] = args.as_slice() else {
-        bail!("usage: frame_sensitivity BUNDLE DATASET [SPLIT]");
+    let (bundle, dataset, split) = match args.as_slice() {
+        [bundle, dataset] => (bundle, dataset, "val"),
+        [bundle, dataset, split] => (bundle, dataset, split.as_str()),
+        _ => bail!("usage: frame_sensitivity BUNDLE DATASET [SPLIT]"),
     };
-    let split = rest.first().map_or("val", String::as_str);
     let bundle = PathBuf::from(bundle);
     let loaded = load_bundle(&bundle, &burn::prelude::Device::flex())
         .with_context(|| format!("bundle {}", bundle.display()))?;
@@ -56,19 +57,31 @@ fn main() -> Result<()> {
     if episodes.len() < 2 {
         bail!("split {split:?} of {dataset} has {} episodes; two are needed", episodes.len());
     }
+    let grey: Vec<RgbImage> = data
+        .manifest()
+        .cameras
+        .iter()
+        .map(|c| RgbImage::from_pixel(c.width, c.height, Rgb([128; 3])))
+        .collect();
     let mut by_task: BTreeMap<&'static str, Sums> = BTreeMap::new();
     for (k, episode) in episodes.iter().enumerate() {
         let other = &episodes[(k + 1) % episodes.len()];
-        let recorded = plan_with_frames(&loaded, episode, |_, step| Ok(data.load_step_frames(step)?))?;
+        let recorded = plan_recorded(&loaded, &data, episode)?;
         let swapped = plan_with_frames(&loaded, episode, |i, _| {
             Ok(data.load_step_frames(&other.steps[i % other.steps.len()])?)
         })?;
-        let grey = plan_with_frames(&loaded, episode, |_, step| {
-            let frames = data.load_step_frames(step)?;
-            Ok(frames.iter().map(|f| RgbImage::from_pixel(f.width(), f.height(), Rgb([128; 3]))).collect())
-        })?;
+        let grey = plan_with_frames(&loaded, episode, |_, _| Ok(grey.clone()))?;
+        let labels = labels(episode);
+        if let Some(label) = labels.iter().find(|l| l.len() != recorded[0].len()) {
+            bail!(
+                "episode {}: the bundle plans {} waypoints, the dataset's labels have {}",
+                episode.episode_id,
+                recorded[0].len(),
+                label.len()
+            );
+        }
         let sums = by_task.entry(episode.task.name()).or_default();
-        for (i, label) in labels(episode).iter().enumerate() {
+        for (i, label) in labels.iter().enumerate() {
             sums.steps += 1;
             for (total, plan) in sums.act.iter_mut().zip([&recorded[i], &swapped[i], &grey[i]]) {
                 *total += act_loss(plan, label);

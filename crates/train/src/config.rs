@@ -95,9 +95,9 @@ pub struct StageLossWeights {
     pub qa: f64,
     /// The VQ loss of the discrete variant.
     pub vq: f64,
-    /// With a multiple-trajectory head (`action_head.modes > 1`): `ε`, the weight of the other
-    /// modes' mean error beside the closest mode's in `L_act` (relaxed winner-takes-all; 0 trains
-    /// only the closest mode).
+    /// With a multiple-trajectory head (`action_head.modes > 1`): `ε` in `[0, 1)`, the weight of
+    /// the other modes' mean error beside the closest mode's in `L_act` (relaxed winner-takes-all;
+    /// 0 trains only the closest mode).
     pub other_modes: f64,
 }
 
@@ -280,6 +280,15 @@ impl Validate for StageRun {
             ("loss.vq", l.vq),
             ("loss.other_modes", l.other_modes),
         ])?;
+        if l.other_modes >= 1.0 {
+            return Err(Invalid::new(
+                "loss.other_modes",
+                format!(
+                    "expected a weight in [0, 1) (at 1 the other modes weigh as much as the closest), got {}",
+                    l.other_modes
+                ),
+            ));
+        }
         data::config::require_positive("head_lr", self.head_lr)?;
         if !(0.0..=1.0).contains(&self.mirror) {
             return Err(Invalid::new(
@@ -305,7 +314,19 @@ impl Validate for TrainConfig {
             ));
         }
         self.stage1.validate().map_err(|e| e.within("stage1"))?;
-        self.stage2.validate().map_err(|e| e.within("stage2"))
+        self.stage2.validate().map_err(|e| e.within("stage2"))?;
+        for (stage, config) in [("stage1", &self.stage1), ("stage2", &self.stage2)] {
+            let epsilon = config.loss.other_modes;
+            if epsilon > 0.0 && self.span_nav.action_head.modes == 1 {
+                return Err(Invalid::new(
+                    format!("{stage}.loss.other_modes"),
+                    format!(
+                        "weighs the other modes of a multi-mode head, but span_nav.action_head.modes = 1; got {epsilon}"
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -344,5 +365,11 @@ mod tests {
         assert!(err.contains("vqvae.batch_size"), "{err}");
         let err = parse("dataset = \"d\"\n[vqvae]\nsteps = 0\n").unwrap_err();
         assert!(err.contains("vqvae.steps"), "{err}");
+        let err = parse("dataset = \"d\"\n[stage2.loss]\nother_modes = 0.1\n").unwrap_err();
+        assert!(err.contains("stage2.loss.other_modes") && err.contains("modes = 1"), "{err}");
+        let err =
+            parse("dataset = \"d\"\n[span_nav.action_head]\nmodes = 3\n[stage1.loss]\nother_modes = 1.0\n")
+                .unwrap_err();
+        assert!(err.contains("stage1.loss.other_modes") && err.contains("[0, 1)"), "{err}");
     }
 }

@@ -204,8 +204,16 @@ fn a_multi_mode_head_trains_on_its_two_terms_and_exports() {
         assert!((0.0..5.0).contains(&mode), "{record}");
         assert!(record["act"].as_f64().unwrap().is_finite());
     }
-    let loaded = export_plans_like_the_run(&s1, &tmp.path().join("bundle"));
+    let bundle = tmp.path().join("bundle");
+    let loaded = export_plans_like_the_run(&s1, &bundle);
     assert_eq!(loaded.config.span_nav.action_head.modes, 3);
+    // A bundle config the model cannot be built from is refused before anything is built.
+    let path = bundle.join(model::span_nav::bundle::SPAN_CONFIG);
+    let text = fs::read_to_string(&path).unwrap().replace("\"modes\": 3", "\"modes\": 0");
+    fs::write(&path, text).unwrap();
+    let err =
+        model::span_nav::load_bundle(&bundle, &burn::prelude::Device::flex()).err().unwrap().to_string();
+    assert!(err.contains("span_nav.json") && err.contains("span_nav.action_head.modes"), "{err}");
 }
 
 #[test]

@@ -14,6 +14,7 @@ use std::path::Path;
 use burn::module::{Module, Param};
 use burn::prelude::*;
 use burn::store::{ApplyResult, ModuleSnapshot, SafetensorsStore};
+use data::config::{Invalid, Validate};
 use occ_vqvae::model::VqVaeConfig;
 use serde::{Deserialize, Serialize};
 
@@ -34,6 +35,13 @@ pub const TOKENIZER: &str = "tokenizer.json";
 pub struct BundleConfig {
     pub span_nav: SpanNavConfig,
     pub vqvae: VqVaeConfig,
+}
+
+impl Validate for BundleConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        self.span_nav.validate().map_err(|e| e.within("span_nav"))?;
+        self.vqvae.validate().map_err(|e| e.within("vqvae"))
+    }
 }
 
 /// SPAN-Nav's modules outside the VLM, as one module for the store.
@@ -118,6 +126,7 @@ pub fn load_bundle(dir: &Path, device: &Device) -> Result<Bundle, LoadError> {
     let text = std::fs::read_to_string(&path).map_err(|e| LoadError::io(&path, e))?;
     let config: BundleConfig =
         serde_json::from_str(&text).map_err(|e| LoadError::config(&path, e.to_string()))?;
+    config.validate().map_err(|e| LoadError::config(&path, e.to_string()))?;
     let mut model = SpanNav::new(&config.span_nav, &vlm, &config.vqvae, device);
     model.vlm = load_weights(model.vlm, &Checkpoint::open(dir)?)?;
     let path = dir.join(SPAN_WEIGHTS);

@@ -88,8 +88,9 @@ pub struct ActionHeadConfig {
     /// Needs the spatial input, so `occupancy` and `cot`.
     pub reads_latent: bool,
     /// `K`: trajectories the head predicts, each with a score; the plan is the best-scored one.
-    /// 1 (the paper's single regressed plan) by default; with more, `L_act` is the best mode's
-    /// error plus the cross entropy of the scores against it (winner takes all; docs/span-nav.md).
+    /// 1 (the paper's single regressed plan) by default; with more, `L_act` is the error of the
+    /// mode closest to the label (plus `ε` times the others', `[stageN.loss] other_modes`) and the
+    /// scores learn that mode by cross entropy (winner takes all; docs/span-nav.md).
     pub modes: usize,
 }
 

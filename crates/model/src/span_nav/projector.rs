@@ -197,6 +197,7 @@ pub struct ActionHead {
 }
 
 /// What the action head predicts.
+#[derive(Debug, Clone)]
 pub struct ActionOutput {
     /// `[B, M, 3]`: the plan, `(x, y, θ)` per waypoint (with several modes, the best-scored one's).
     pub trajectory: Tensor<3>,
@@ -214,7 +215,7 @@ pub struct ActionModes {
 }
 
 impl ActionModes {
-    /// `[B, M, 3]`: the plan of each row's best-scored mode (the first of equal scores).
+    /// `[B, M, 3]`: the plan of each row's best-scored mode (on flex, the first of equal scores).
     pub fn best(&self) -> Tensor<3> {
         let [b, _, m, _] = self.trajectories.dims();
         let index = self.logits.clone().argmax(1).reshape([b, 1, 1, 1]).expand([b, 1, m, 3]);

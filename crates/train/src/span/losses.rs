@@ -1,7 +1,7 @@
 //! The stage losses (paper §3.2–3.4): `L_occ` = BCE + Lovász hinge on the decoded occupancy of the
 //! annotated rows only, `L_latent = mean ‖Enc(O_GT) − z_out‖²` (target detached) over them,
 //! `L_act = mean over rows and waypoints of ‖T_GT − T‖²` (with a multiple-trajectory head, the
-//! best mode's error plus the scores' cross entropy against that mode), `L_qa` = cross entropy
+//! closest mode's error plus the scores' cross entropy against that mode), `L_qa` = cross entropy
 //! over answer tokens. Rows without occupancy are never selected, so their missing labels enter no
 //! gradient.
 
@@ -82,14 +82,19 @@ pub fn multi_mode_action_loss(
         .reshape([b, k]);
     let winner = errors.clone().detach().argmin(1);
     let closest = errors.clone().gather(1, winner.clone()).mean();
-    let regression = if other_modes == 0.0 {
+    let regression = if other_modes == 0.0 || k == 1 {
         closest
     } else {
+        // Every row has K − 1 other modes: their errors are all errors less the closest ones.
         let others = (errors.sum() - closest.clone().mul_scalar(b as f64)).div_scalar((b * (k - 1)) as f64);
         closest + others.mul_scalar(other_modes)
     };
-    let cross_entropy = log_softmax(modes.logits.clone(), 1).gather(1, winner).mean().neg().reshape([1]);
-    (regression.reshape([1]), cross_entropy)
+    (regression.reshape([1]), cross_entropy(modes.logits.clone(), winner))
+}
+
+/// Mean cross entropy of `logits [N, C]` against the classes `targets [N, 1]`.
+fn cross_entropy(logits: Tensor<2>, targets: Tensor<2, Int>) -> Tensor<1> {
+    log_softmax(logits, 1).gather(1, targets).mean().neg().reshape([1])
 }
 
 /// `L_qa`: mean cross entropy of the answer tokens.
@@ -97,8 +102,7 @@ pub fn qa_loss(qa: &QaOutput) -> Tensor<1> {
     let device = qa.logits.device();
     let n = qa.targets.len();
     let targets: Vec<i64> = qa.targets.iter().map(|&t| i64::from(t)).collect();
-    let index = Tensor::<2, Int>::from_data(TensorData::new(targets, [n, 1]), &device);
-    log_softmax(qa.logits.clone(), 1).gather(1, index).mean().neg().reshape([1])
+    cross_entropy(qa.logits.clone(), Tensor::<2, Int>::from_data(TensorData::new(targets, [n, 1]), &device))
 }
 
 /// The weighted stage loss of a navigation output (and a QA output when the batch has QA).
