@@ -16,8 +16,8 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use data::dataset::{Dataset, EpisodeRecord};
-use eval::open_loop::{Waypoints, act_loss, labels, plan_recorded, plan_with_frames};
+use data::dataset::Dataset;
+use eval::open_loop::{Waypoints, act_loss, labels, plan_recorded, plan_with_frames, split_records};
 use image::{Rgb, RgbImage};
 use model::span_nav::load_bundle;
 
@@ -47,13 +47,7 @@ fn main() -> Result<()> {
     let loaded = load_bundle(&bundle, &burn::prelude::Device::flex())
         .with_context(|| format!("bundle {}", bundle.display()))?;
     let data = Dataset::open(&PathBuf::from(dataset))?;
-    let mut episodes: Vec<EpisodeRecord> = Vec::new();
-    for record in data.episodes()? {
-        let record = record?;
-        if record.split == split {
-            episodes.push(record);
-        }
-    }
+    let episodes = split_records(&data, split, None)?;
     if episodes.len() < 2 {
         bail!("split {split:?} of {dataset} has {} episodes; two are needed", episodes.len());
     }

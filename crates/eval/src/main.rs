@@ -219,13 +219,7 @@ fn run(cli: Cli) -> Result<()> {
             let loaded =
                 load_bundle(&bundle, &device).with_context(|| format!("bundle {}", bundle.display()))?;
             let data = Dataset::open(&dataset)?;
-            let mut records = Vec::new();
-            for record in data.episodes()? {
-                let record = record?;
-                if record.split == split && records.len() < episodes.unwrap_or(usize::MAX) {
-                    records.push(record);
-                }
-            }
+            let records = open_loop::split_records(&data, &split, episodes)?;
             let bar = ProgressBar::new(records.len() as u64).with_style(
                 ProgressStyle::with_template("{bar:30} {pos}/{len} episodes [{elapsed} < {eta}]")
                     .expect("a valid template"),

@@ -141,6 +141,19 @@ pub fn score(
     Ok(OpenLoopReport { split: split.to_owned(), episodes: episodes.len(), all, by_task })
 }
 
+/// The episode records of `split` in `dataset`, the first `limit` of them (all when `None`); every
+/// record is read and checked.
+pub fn split_records(dataset: &Dataset, split: &str, limit: Option<usize>) -> Result<Vec<EpisodeRecord>> {
+    let mut records = Vec::new();
+    for record in dataset.episodes()? {
+        let record = record?;
+        if record.split == split && records.len() < limit.unwrap_or(usize::MAX) {
+            records.push(record);
+        }
+    }
+    Ok(records)
+}
+
 /// SPAN-Nav's plans for a recorded episode: one planner session (the training prompt) fed the
 /// recorded frames of `dataset`, with the goal restated from each step's pose as in training.
 pub fn plan_recorded(bundle: &Bundle, dataset: &Dataset, episode: &EpisodeRecord) -> Result<Vec<Waypoints>> {

@@ -6,9 +6,9 @@
 //! whole output gradient (`[C_out, B, H, W]`) and its input gradient as a transposed
 //! convolution; on the `flex` CPU backend those cost several forward passes each. A 1×1
 //! convolution is written here as `weight [1, C_out, C_in] @ x [B, C_in, H·W]`, so its forward
-//! pass and both gradients are matmuls on every backend; any other convolution on `flex` or `ndarray` (in `f32`,
-//! with a bias) runs the project's implicit-GEMM kernel, whose gradients are matmuls too
-//! ([`cpu_kernels`](crate::cpu_kernels)); on other backends it goes to burn's `conv2d`.
+//! pass and both gradients are matmuls on every backend; any other convolution on `flex` or
+//! `ndarray` (in `f32`, with a bias) runs the project's implicit-GEMM kernel, whose gradients are
+//! matmuls too ([`cpu_kernels`](crate::cpu_kernels)); on other backends it goes to burn's `conv2d`.
 //! Parameters are those of `Conv2d` (`weight [C_out, C_in, k, k]`, `bias [C_out]`), drawn the same
 //! way and under the same names, so saved weights keep their paths.
 
