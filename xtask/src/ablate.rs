@@ -4,14 +4,16 @@
 //! skips it), exported and evaluated in the closed loop on the test split and open loop on the
 //! validation split, once per seed; the table gives the mean and the spread (sample standard
 //! deviation) over seeds of the occupancy IoU, SR, SPL, NE and the open-loop `L_act`, with the
-//! privileged and go-straight baselines' rows and the open-loop score of the mean trajectory for
+//! privileged planner's, the fair go-straight's (told what the model is told) and the go-straight
+//! oracle's (told VLN's goal too) rows and the open-loop score of the mean trajectory for
 //! reference.
 //!
 //! Everything goes under `<out>/<variant>/seed-<k>/` (`--out`, by default `runs/ablate`:
 //! `config.toml`, `stage1`, `stage2`, `bundle`, `eval`, `open-loop.json`), reused when present
 //! (a killed stage resumes from its last checkpoint; w/o stage II uses the full model's stage 1
 //! when both run: their configs are the same; the closed loop always runs, resuming its records,
-//! so a test split grown since is evaluated in full), the baselines under `<out>/{privileged,straight}`,
+//! so a test split grown since is evaluated in full), the baselines under
+//! `<out>/{privileged,straight,straight-oracle}`,
 //! and the table into `<out>/table.md` and `table.json`. The data and the VQ-VAE are the base
 //! config's `dataset` and `stage1.vqvae_from` (for the tiny config the demo's `data/tiny` and
 //! `runs/vqvae`).
@@ -324,11 +326,16 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
         }
         rows.push(Row::over_seeds(variant.name, &per_seed));
     }
-    for policy in ["privileged", "straight"] {
+    let baselines = [
+        ("privileged", "privileged"),
+        ("straight", "straight"),
+        ("straight-oracle", "straight, told VLN's goal (oracle)"),
+    ];
+    for (policy, name) in baselines {
         let eval = out.join(policy);
         let dir = eval.to_string_lossy().into_owned();
         closed_loop(root, &format!("{policy} baseline"), &["--policy", policy], &args.eval_config, &dir)?;
-        rows.push(Row::over_seeds(policy, &[read_json(&eval.join("report.json"))?["all"].clone()]));
+        rows.push(Row::over_seeds(name, &[read_json(&eval.join("report.json"))?["all"].clone()]));
     }
     let reference = mean_trajectory.map_or(String::new(), |l| {
         format!(" The validation split's mean trajectory (plans that ignore the inputs) scores open-loop L_act {l:.3}.")

@@ -5,8 +5,8 @@
 //!   result files, so benchmark figures can be quoted from one run.
 //! * `cargo xtask demo`: the whole walk on the embedded default, in release mode: `data generate`
 //!   → `train vqvae` → `train stage1` → `train stage2` → `train export` → `eval closed-loop`
-//!   (the exported SPAN-Nav, then the privileged A*+VO and go-straight baselines on the same
-//!   held-out episodes), each into its usual directory (`data/tiny`, `runs/vqvae`,
+//!   (the exported SPAN-Nav, then the privileged A*+VO planner, the fair go-straight lower bound
+//!   and the go-straight oracle that is told VLN's goal, on the same held-out episodes), each into its usual directory (`data/tiny`, `runs/vqvae`,
 //!   `runs/stage1`, `runs/stage2`, `bundle`, `runs/eval-*`), then one summary read from the
 //!   runs' `report.json`. A step whose output already exists is skipped; `--fresh` removes them
 //!   first.
@@ -98,7 +98,7 @@ struct DemoStep {
     args: &'static [&'static str],
 }
 
-const DEMO: [DemoStep; 9] = [
+const DEMO: [DemoStep; 10] = [
     DemoStep {
         name: "data generate",
         output: "data/tiny",
@@ -173,13 +173,19 @@ const DEMO: [DemoStep; 9] = [
         output: "runs/eval-straight",
         args: &["eval", "closed-loop", "--policy", "straight", "--out", "runs/eval-straight"],
     },
+    DemoStep {
+        name: "eval oracle",
+        output: "runs/eval-straight-oracle",
+        args: &["eval", "closed-loop", "--policy", "straight-oracle", "--out", "runs/eval-straight-oracle"],
+    },
 ];
 
 /// The closed-loop runs of the demo, as the summary lists them.
-const EVAL_RUNS: [(&str, &str); 3] = [
+const EVAL_RUNS: [(&str, &str); 4] = [
     ("SPAN-Nav (tiny)", "runs/eval-span-nav"),
     ("privileged A*+VO", "runs/eval-privileged"),
     ("go straight", "runs/eval-straight"),
+    ("oracle straight", "runs/eval-straight-oracle"),
 ];
 
 fn demo(fresh: bool) -> Result<()> {
@@ -246,7 +252,10 @@ fn demo(fresh: bool) -> Result<()> {
         open["steps"].as_u64().unwrap_or(0),
         open["l_act_mean_trajectory"].as_f64().unwrap_or(f64::NAN)
     );
-    println!("\nclosed loop on the test split (held-out scenes):");
+    println!(
+        "\nclosed loop on the test split (held-out scenes; go straight is told what the model is told, \
+         the oracle VLN's goal too):"
+    );
     let columns = ["sr", "spl", "ne", "os", "ndtw", "cost", "occupancy_iou"];
     println!("{:<18} {:>8} {}", "policy", "episodes", columns.map(|c| format!("{c:>7}")).join(" "));
     for (name, dir) in EVAL_RUNS {

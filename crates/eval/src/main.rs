@@ -2,7 +2,7 @@
 //!
 //! * `eval metrics --episodes FILE.jsonl --out FILE.json`
 //! * `eval closed-loop --bundle DIR --split test --episodes N --out DIR` (SPAN-Nav from an
-//!   export bundle; `--policy privileged|straight` runs a baseline instead)
+//!   export bundle; `--policy privileged|straight|straight-oracle` runs a baseline instead)
 //! * `eval open-loop --bundle DIR --dataset DIR --split val --out FILE.json` (SPAN-Nav's plans
 //!   on a split's recorded episodes against their labels)
 //! * `eval dagger --bundle DIR --dataset DIR --out DIR` (a DAgger round: the dataset plus the
@@ -41,8 +41,11 @@ enum PolicyKind {
     SpanNav,
     /// The A*+VO planner on the full true map (upper bound).
     Privileged,
-    /// Straight at the goal (lower bound).
+    /// Straight with no more than the model is told (the fair lower bound): at the goal for
+    /// point goal and urban, straight ahead for VLN.
     Straight,
+    /// Straight at every task's goal, VLN's included (an oracle).
+    StraightOracle,
 }
 
 #[derive(Subcommand)]
@@ -81,7 +84,7 @@ enum Command {
         /// The export bundle (`train export`).
         #[arg(long)]
         bundle: PathBuf,
-        /// A dataset (format v1), for example `data/tiny`.
+        /// A dataset (format v2 or v1), for example `data/tiny`.
         #[arg(long)]
         dataset: PathBuf,
         #[arg(long, default_value = "val")]
@@ -189,7 +192,8 @@ fn run(cli: Cli) -> Result<()> {
                 (None, PolicyKind::Privileged) => {
                     Box::new(Privileged::new(shape, Privileged::lookahead_for(shape, &data)))
                 }
-                (None, _) => Box::new(GoStraight { shape }),
+                (None, PolicyKind::StraightOracle) => Box::new(GoStraight::oracle(shape)),
+                (None, _) => Box::new(GoStraight::fair(shape)),
             };
             let spec = RunSpec {
                 policy: policy.name().to_owned(),

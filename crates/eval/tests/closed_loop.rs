@@ -7,6 +7,7 @@ mod common;
 use std::path::Path;
 
 use data::config::load_toml;
+use data::dataset::TaskKind;
 use data::generate::DataConfig;
 use eval::closed_loop::{
     ClosedLoopConfig, ClosedLoopRecord, EvalScene, GoStraight, PlanShape, Policy, Privileged, RunSpec,
@@ -48,7 +49,7 @@ fn the_privileged_planner_succeeds_and_going_straight_does_far_worse() {
     let tmp = tempfile::tempdir().unwrap();
     let mut privileged = Privileged::new(shape(&data), Privileged::lookahead_for(shape(&data), &data));
     let upper = evaluate(&mut privileged, &scenes, &data, &config, &tmp.path().join("privileged"));
-    let mut straight = GoStraight { shape: shape(&data) };
+    let mut straight = GoStraight::oracle(shape(&data));
     let lower = evaluate(&mut straight, &scenes, &data, &config, &tmp.path().join("straight"));
     assert!(upper.len() >= 6, "the tiny test split has {} episodes", upper.len());
     let (sr_upper, sr_lower) = (sr(&upper), sr(&lower));
@@ -67,6 +68,44 @@ fn the_privileged_planner_succeeds_and_going_straight_does_far_worse() {
     let picture =
         tmp.path().join("privileged/pictures").join(format!("{}.png", upper[0].metrics_input.episode_id));
     assert!(image::open(&picture).unwrap().width() >= 400);
+}
+
+#[test]
+fn the_fair_go_straight_is_goal_blind_on_vln_only() {
+    let (config, data, scenes) = setup(None);
+    let tmp = tempfile::tempdir().unwrap();
+    let fair =
+        evaluate(&mut GoStraight::fair(shape(&data)), &scenes, &data, &config, &tmp.path().join("fair"));
+    let oracle =
+        evaluate(&mut GoStraight::oracle(shape(&data)), &scenes, &data, &config, &tmp.path().join("oracle"));
+    assert!(fair.iter().any(|r| r.task == TaskKind::Vln), "the tiny test split has VLN episodes");
+    assert!(fair.iter().any(|r| r.task != TaskKind::Vln), "and goal-conditioned ones");
+    for (f, o) in fair.iter().zip(&oracle) {
+        assert_eq!(f.metrics_input.episode_id, o.metrics_input.episode_id);
+        assert_eq!((f.policy.as_str(), o.policy.as_str()), ("straight", "straight-oracle"));
+        if f.task == TaskKind::Vln {
+            // Straight ahead, never a stop: the episode runs to its step limit along the start
+            // heading until something blocks it.
+            assert_eq!(f.end, "step_limit", "{}", f.metrics_input.episode_id);
+            let path = &f.metrics_input.agent_path;
+            let start =
+                scenes.iter().flat_map(|s| &s.episodes).find(|e| e.episode_id == f.metrics_input.episode_id);
+            let yaw = start.unwrap().start.yaw;
+            for p in path {
+                let [dx, dy] = [p[0] - path[0][0], p[1] - path[0][1]];
+                let sideways = -dx * yaw.sin() + dy * yaw.cos();
+                assert!(
+                    sideways.abs() < 0.05,
+                    "{}: {sideways} m off the start heading",
+                    f.metrics_input.episode_id
+                );
+            }
+        } else {
+            // The goal the prompt gives: both drive the same.
+            assert_eq!(f.metrics_input.agent_path, o.metrics_input.agent_path);
+            assert_eq!(f.end, o.end);
+        }
+    }
 }
 
 fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {

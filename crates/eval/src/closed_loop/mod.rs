@@ -12,7 +12,9 @@ pub mod sim;
 
 pub use config::{ClosedLoopConfig, SuccessDistance};
 pub use episodes::{EvalEpisode, EvalScene, split_episodes};
-pub use policy::{GoStraight, Observation, PlanShape, Planned, Policy, Privileged, SpanNavPolicy};
+pub use policy::{
+    GoStraight, GoalAccess, Observation, PlanShape, Planned, Policy, Privileged, SpanNavPolicy,
+};
 pub use report::{report, table};
 pub use run::{ClosedLoopRecord, RunSpec, open_run, plan_limit, run_episodes, stops};
 pub use sim::Sim;

@@ -1,6 +1,8 @@
-//! The policies the harness runs: SPAN-Nav from an export bundle, and the two baselines — the
-//! privileged A*+VO planner on the full map (the upper bound) and going straight at the goal
-//! (the lower bound). All three answer each plan step with `M` waypoints in the robot frame.
+//! The policies the harness runs: SPAN-Nav from an export bundle, and the baselines — the
+//! privileged A*+VO planner on the full map (the upper bound), going straight with no more than
+//! the model is told (the fair lower bound), and going straight at every task's goal (an oracle
+//! for VLN, whose goal the model is never told). All answer each plan step with `M` waypoints in
+//! the robot frame.
 
 use anyhow::{Context, Result, bail};
 use data::dataset::TaskKind;
@@ -53,27 +55,68 @@ pub struct PlanShape {
     pub spacing: f64,
 }
 
-/// Straight at the goal: waypoints on the segment to the goal, stopping on it.
+/// What a go-straight baseline knows of the goal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GoalAccess {
+    /// What SPAN-Nav's prompt gives: the goal of the goal-conditioned tasks (point goal, urban,
+    /// [`TaskKind::is_goal_conditioned`]); a VLN goal is known only from its instruction, so the
+    /// baseline goes straight ahead and never stops.
+    AsPrompted,
+    /// Every task's goal, VLN's included: an oracle, not a lower bound.
+    Oracle,
+}
+
+/// Going straight: at the goal (waypoints on the segment to it, stopping on it) where the goal is
+/// known to it ([`GoalAccess`]), straight ahead along the robot's heading otherwise.
 pub struct GoStraight {
     pub shape: PlanShape,
+    pub goal: GoalAccess,
+    /// The episode's task (set by `begin`).
+    task: Option<TaskKind>,
+}
+
+impl GoStraight {
+    /// The fair lower bound: no more of the goal than the model's prompt gives.
+    pub fn fair(shape: PlanShape) -> Self {
+        Self { shape, goal: GoalAccess::AsPrompted, task: None }
+    }
+
+    /// Straight at every task's goal.
+    pub fn oracle(shape: PlanShape) -> Self {
+        Self { shape, goal: GoalAccess::Oracle, task: None }
+    }
+
+    /// Whether it heads for the goal of an episode of `task`.
+    pub fn knows_goal(&self, task: TaskKind) -> bool {
+        self.goal == GoalAccess::Oracle || task.is_goal_conditioned()
+    }
 }
 
 impl Policy for GoStraight {
     fn name(&self) -> &'static str {
-        "straight"
+        match self.goal {
+            GoalAccess::AsPrompted => "straight",
+            GoalAccess::Oracle => "straight-oracle",
+        }
     }
 
     fn needs_frames(&self) -> bool {
         false
     }
 
-    fn begin(&mut self, _episode: &EvalEpisode, _scene: &PreparedScene) -> Result<()> {
+    fn begin(&mut self, episode: &EvalEpisode, _scene: &PreparedScene) -> Result<()> {
+        self.task = Some(episode.task);
         Ok(())
     }
 
     fn plan(&mut self, o: &Observation) -> Result<Planned> {
-        let [bx, by] = o.pose.inverse_transform_point(o.goal);
-        let (distance, bearing) = (bx.hypot(by), by.atan2(bx));
+        let task = self.task.context("plan before begin")?;
+        let (distance, bearing) = if self.knows_goal(task) {
+            let [bx, by] = o.pose.inverse_transform_point(o.goal);
+            (bx.hypot(by), by.atan2(bx))
+        } else {
+            (f64::INFINITY, 0.0)
+        };
         let waypoints = (1..=self.shape.waypoints)
             .map(|m| {
                 let s = (m as f64 * self.shape.spacing).min(distance);
