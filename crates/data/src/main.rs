@@ -1,7 +1,7 @@
 //! The `data` command line: dataset tools.
 //!
 //! * `data generate --config configs/data/tiny.toml --out data/tiny`: procedural scenes to a
-//!   dataset (format v1).
+//!   dataset (format v2: frames, depth, occupancy).
 //! * `data validate DIR`: checks a dataset and lists every problem it finds.
 //! * `data show DIR --episode N --out sheet.png`: a contact sheet of one episode.
 //! * `data dead-reckon --input log.csv --out traj.json`: a 2D trajectory from wheel-encoder
@@ -38,7 +38,7 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Check a dataset (format v1) and report every problem; exits 1 when there is one.
+    /// Check a dataset (format v1 or v2) and report every problem; exits 1 when there is one.
     Validate {
         /// Dataset directory (the one holding manifest.json).
         dir: PathBuf,
@@ -113,11 +113,12 @@ fn run_generate(config_path: &Path, out: &Path) -> Result<()> {
     bar.finish_and_clear();
     let c = manifest.counts;
     println!(
-        "{}: {} episodes, {} steps, {} frames, {} occupancy samples, {} QA in {:.1} s",
+        "{}: {} episodes, {} steps, {} frames, {} depth images, {} occupancy samples, {} QA in {:.1} s",
         out.display(),
         c.episodes,
         c.steps,
         c.frames,
+        c.depth,
         c.occupancy_samples,
         c.qa,
         start.elapsed().as_secs_f64()

@@ -1,4 +1,5 @@
-//! Dataset format v1: writer → reader round trips, and one clear error for each kind of bad input.
+//! Dataset format v2 (and reading v1): writer → reader round trips, depth included, and one clear
+//! error for each kind of bad input.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -55,8 +56,41 @@ fn frame(camera: &CameraSpec, shade: u8) -> RgbImage {
     RgbImage::from_pixel(camera.width, camera.height, Rgb([shade, 255 - shade, 17]))
 }
 
-/// Writes `episodes` episodes of `steps` steps each (every other step with occupancy) and one QA
-/// sample per episode; returns the episodes and QA as written.
+/// A depth map of `camera` that differs per `seed`: metres along the optical axis, with some
+/// pixels that see nothing (`INFINITY`).
+fn depth_map(camera: &CameraSpec, seed: usize) -> Vec<f32> {
+    (0..(camera.width * camera.height) as usize)
+        .map(|i| {
+            if (i + seed).is_multiple_of(5) {
+                f32::INFINITY
+            } else {
+                0.2 + ((i * 37 + seed * 11) % 997) as f32 * 0.012_34
+            }
+        })
+        .collect()
+}
+
+/// The fixture's steps with depth: all but every third.
+fn has_depth(step: usize) -> bool {
+    step % 3 != 2
+}
+
+/// Depth read back is the depth written to within half a millimetre (plus f32 rounding), and
+/// `INFINITY` stays `INFINITY`.
+fn assert_depth_close(read: &[f32], written: &[f32]) {
+    assert_eq!(read.len(), written.len());
+    for (i, (&r, &w)) in read.iter().zip(written).enumerate() {
+        if w.is_infinite() {
+            assert_eq!(r, f32::INFINITY, "pixel {i}");
+        } else {
+            assert!((r - w).abs() <= 0.5e-3 + 1e-5, "pixel {i}: read {r} m, wrote {w} m");
+        }
+    }
+}
+
+/// Writes `episodes` episodes of `steps` steps each (every other step with occupancy, depth on
+/// the steps [`has_depth`] picks) and one QA sample per episode; returns the episodes and QA as
+/// written.
 fn write(dir: &Path, episodes: usize, steps: usize, shard: u64) -> (Vec<EpisodeRecord>, Vec<QaRecord>) {
     write_named(dir, "", episodes, steps, shard)
 }
@@ -80,6 +114,15 @@ fn write_named(
                 .enumerate()
                 .map(|(c, cam)| writer.write_frame(&id, s, c, &frame(cam, (e * 10 + s) as u8)).unwrap())
                 .collect();
+            let depth = if has_depth(s) {
+                let seed = e * 10 + s;
+                let cams = cameras();
+                (0..cams.len())
+                    .map(|c| writer.write_depth(&id, s, c, &depth_map(&cams[c], seed)).unwrap())
+                    .collect()
+            } else {
+                vec![]
+            };
             let occupancy = if s % 2 == 0 {
                 Some(writer.add_occupancy(&pattern((e * steps + s) as u64)).unwrap())
             } else {
@@ -94,6 +137,7 @@ fn write_named(
                 time: s as f64 * 0.5,
                 pose: Pose2::new(s as f64 * 0.25, e as f64, 0.2),
                 frames,
+                depth,
                 trajectory,
                 occupancy,
                 pedestrians: if s % 3 == 1 { vec![[1.0, 2.0, 0.25]] } else { vec![] },
@@ -147,7 +191,9 @@ proptest! {
         let m = dataset.manifest();
         prop_assert_eq!(m.counts.episodes, episodes as u64);
         prop_assert_eq!(m.counts.steps, (episodes * steps) as u64);
+        prop_assert_eq!(m.version, 2);
         prop_assert_eq!(m.counts.frames, (episodes * steps * 2) as u64);
+        prop_assert_eq!(m.counts.depth, (episodes * (0..steps).filter(|&s| has_depth(s)).count() * 2) as u64);
         prop_assert_eq!(m.counts.occupancy_samples, (episodes * steps.div_ceil(2)) as u64);
         prop_assert_eq!(m.occupancy.shards.len() as u64, m.counts.occupancy_samples.div_ceil(shard));
         // Every occupancy label comes back bit for bit, one at a time and as a parallel batch.
@@ -160,6 +206,11 @@ proptest! {
                 }
                 for (c, f) in step.frames.iter().enumerate() {
                     prop_assert_eq!(dataset.load_frame(f, c).unwrap(), frame(&cameras()[c], (e * 10 + s) as u8));
+                }
+                let depth = dataset.read_step_depth(step).unwrap();
+                prop_assert_eq!(depth.len(), if has_depth(s) { 2 } else { 0 });
+                for (c, d) in depth.iter().enumerate() {
+                    assert_depth_close(d, &depth_map(&cameras()[c], e * 10 + s));
                 }
             }
         }
@@ -182,9 +233,14 @@ fn same_input_gives_same_bytes() {
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
     write(&a, 3, 3, 2);
     write(&b, 3, 3, 2);
-    for name in
-        ["manifest.json", "episodes.jsonl", "qa.jsonl", "occupancy/index.bin", "occupancy/shard-00000.bin"]
-    {
+    for name in [
+        "manifest.json",
+        "episodes.jsonl",
+        "qa.jsonl",
+        "occupancy/index.bin",
+        "occupancy/shard-00000.bin",
+        "depth/ep-001/00001_left.png",
+    ] {
         assert_eq!(fs::read(a.join(name)).unwrap(), fs::read(b.join(name)).unwrap(), "{name}");
     }
 }
@@ -318,6 +374,7 @@ fn nan_in_a_trajectory() {
         time: 0.0,
         pose: Pose2::default(),
         frames,
+        depth: vec![],
         trajectory,
         occupancy: None,
         pedestrians: vec![],
@@ -358,8 +415,11 @@ fn goal_conditioned_episode_without_goal() {
 #[test]
 fn unknown_format_version() {
     let (_tmp, dir) = fixture();
-    rewrite(&dir.join("manifest.json"), |t| t.replacen("\"version\": 1", "\"version\": 2", 1));
-    assert_contains(&open_error(&dir), &["manifest.json", "unknown format version Some(2)", "version 1"]);
+    rewrite(&dir.join("manifest.json"), |t| t.replacen("\"version\": 2", "\"version\": 3", 1));
+    assert_contains(
+        &open_error(&dir),
+        &["manifest.json", "unknown format version Some(3)", "reads versions 1 and 2"],
+    );
     assert_eq!(validate(&dir).len(), 1);
 }
 
@@ -435,6 +495,7 @@ fn writer_rejects_records_that_reference_what_was_not_written() {
         time: 0.0,
         pose: Pose2::default(),
         frames: vec!["frames/x/00000_front.png".into()],
+        depth: vec!["depth/x/00000_front.png".into()],
         trajectory: Trajectory { waypoints: vec![Waypoint::default(); 2] },
         occupancy: Some(0),
         pedestrians: vec![],
@@ -454,6 +515,8 @@ fn writer_rejects_records_that_reference_what_was_not_written() {
         "split \"val\"",
         "1 frames, expected one per camera (2)",
         "is missing",
+        "1 depth images, expected none or one per camera (2)",
+        "depth file \"depth/x/00000_front.png\" is missing",
         "2 waypoints, expected 3",
         "occupancy sample 0 out of range",
     ] {
@@ -517,6 +580,8 @@ fn append_aggregates_datasets_with_their_frames_and_occupancy() {
             for (c, f) in m.frames.iter().enumerate() {
                 assert_eq!(dataset.load_frame(f, c).unwrap(), source.load_frame(f, c).unwrap());
             }
+            assert_eq!(m.depth, o.depth);
+            assert_eq!(dataset.read_step_depth(m).unwrap(), source.read_step_depth(o).unwrap());
             match (m.occupancy, o.occupancy) {
                 (Some(x), Some(y)) => assert_eq!(dataset.occupancy(x).unwrap(), source.occupancy(y).unwrap()),
                 (x, y) => assert_eq!((x, y), (None, None)),
@@ -528,6 +593,8 @@ fn append_aggregates_datasets_with_their_frames_and_occupancy() {
     // The QA frames are the steps' frames: copied once, counted once.
     assert_eq!((c.episodes, c.frames, c.qa), (5, 3 * 3 * 2 + 2 * 2 * 2, 5));
     assert_eq!(c.occupancy_samples, 3 * 2 + 2);
+    // Depth on steps 0 and 1 of each episode, two cameras.
+    assert_eq!(c.depth, (3 * 2 + 2 * 2) * 2);
     assert!(validate(&both).is_empty());
 }
 
@@ -550,4 +617,206 @@ fn append_refuses_other_grids_and_repeated_ids() {
     assert_contains(&e, &["episodes.jsonl", "line 3", "\"ep-000\" was already written"]);
     drop(writer);
     assert!(!tmp.path().join("y").exists());
+}
+
+/// A one-episode, one-step dataset whose step has `depth` on camera 1 ("left", 4 × 4) and the
+/// fixture's pattern on camera 0; returns the open dataset and the step as read.
+fn one_step_with_depth(dir: &Path, left: &[f32]) -> (Dataset, StepRecord) {
+    let mut writer = DatasetWriter::create(dir, spec(4)).unwrap();
+    let cams = cameras();
+    let frames = (0..2).map(|c| writer.write_frame("ep-0", 0, c, &frame(&cams[c], 0)).unwrap()).collect();
+    let depth = vec![
+        writer.write_depth("ep-0", 0, 0, &depth_map(&cams[0], 3)).unwrap(),
+        writer.write_depth("ep-0", 0, 1, left).unwrap(),
+    ];
+    assert_eq!(depth, ["depth/ep-0/00000_front.png", "depth/ep-0/00000_left.png"]);
+    let step = StepRecord {
+        time: 0.0,
+        pose: Pose2::default(),
+        frames,
+        depth,
+        trajectory: Trajectory { waypoints: vec![Waypoint::default(); WAYPOINTS] },
+        occupancy: None,
+        pedestrians: vec![],
+    };
+    let episode = EpisodeRecord {
+        episode_id: "ep-0".into(),
+        scene_id: "s".into(),
+        split: "train".into(),
+        task: TaskKind::Vln,
+        instruction: "go".into(),
+        goal: None,
+        steps: vec![step],
+    };
+    writer.add_episode(&episode).unwrap();
+    let manifest = writer.finish().unwrap();
+    assert_eq!((manifest.version, manifest.counts.depth), (2, 2));
+    let dataset = Dataset::open(dir).unwrap();
+    let step = dataset.episodes().unwrap().next().unwrap().unwrap().steps.remove(0);
+    (dataset, step)
+}
+
+#[test]
+fn depth_round_trips_in_millimetres() {
+    let tmp = tempfile::tempdir().unwrap();
+    #[rustfmt::skip]
+    let left = [
+        0.012_345, 1.2344, 1.2346, 39.999_9,
+        f32::INFINITY, 0.5, 7.0, 12.3456,
+        65.0, 65.534, 65.535, 65.6,
+        70.0, 1.0e9, f32::MAX, 0.0,
+    ];
+    let (dataset, step) = one_step_with_depth(&tmp.path().join("ds"), &left);
+    let read = dataset.read_step_depth(&step).unwrap();
+    assert_depth_close(&read[0], &depth_map(&cameras()[0], 3));
+    // Within half a millimetre up to 65.534 m; no surface stays no surface.
+    assert_depth_close(&read[1][..11], &left[..11]);
+    assert_eq!(read[1][4], f32::INFINITY);
+    // Finite depths past 65.534 m saturate at 65.535 m; a surface at 0 m reads as 1 mm, not "none".
+    assert_eq!(&read[1][11..], &[65.535, 65.535, 65.535, 65.535, 0.001]);
+    assert_eq!(dataset.read_depth(&step.depth[1], 1).unwrap(), read[1]);
+    // On disk: 16-bit grey, millimetres, 0 for no surface.
+    let png = image::open(tmp.path().join("ds").join(&step.depth[1])).unwrap();
+    assert_eq!(png.color(), image::ColorType::L16);
+    let mm = png.into_luma16().into_raw();
+    assert_eq!(&mm[..5], &[12, 1234, 1235, 40000, 0]);
+    assert_eq!(&mm[11..], &[65535, 65535, 65535, 65535, 1]);
+    assert!(validate(&tmp.path().join("ds")).is_empty());
+}
+
+#[test]
+fn writer_refuses_bad_depth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("w");
+    let writer = DatasetWriter::create(&dir, spec(4)).unwrap();
+    let front = &cameras()[0];
+    let mut depth = depth_map(front, 0);
+    for (bad, what) in [(f32::NAN, "NaN"), (-0.25, "-0.25"), (f32::NEG_INFINITY, "-inf")] {
+        depth[8 + 2] = bad; // column 2 of row 1 (the camera is 8 wide)
+        let err = writer.write_depth("ep-0", 3, 0, &depth).unwrap_err().to_string();
+        assert_contains(&err, &["depth/ep-0/00003_front.png", "pixel (col 2, row 1)", what, "metres ≥ 0"]);
+    }
+    let err = writer.write_depth("ep-0", 0, 0, &[1.0; 47]).unwrap_err().to_string();
+    assert_contains(&err, &["depth/ep-0/00000_front.png", "47 depth values", "\"front\" is 8x6 = 48 pixels"]);
+    let err = writer.write_depth("ep-0", 0, 2, &[1.0; 48]).unwrap_err().to_string();
+    assert_contains(&err, &["camera 2 does not exist (2 cameras)"]);
+    let err = writer.write_depth("../up", 0, 0, &[1.0; 48]).unwrap_err().to_string();
+    assert_contains(&err, &["depth key \"../up\""]);
+    // Nothing refused was written or counted.
+    let manifest = writer.finish().unwrap();
+    assert_eq!(manifest.counts.depth, 0);
+    assert!(!dir.join("depth").exists());
+    assert!(validate(&dir).is_empty());
+}
+
+#[test]
+fn read_depth_checks_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("ds");
+    let (dataset, step) = one_step_with_depth(&dir, &[1.0; 16]);
+    // An RGB frame is not a depth image; a depth image of another camera has the wrong size.
+    let err = dataset.read_depth(&step.frames[1], 1).unwrap_err().to_string();
+    assert_contains(&err, &["frames/ep-0/00000_left.png", "Rgb8", "16-bit grey"]);
+    let err = dataset.read_depth(&step.depth[1], 0).unwrap_err().to_string();
+    assert_contains(&err, &["depth/ep-0/00000_left.png", "is (4, 4); camera \"front\" is 8x6"]);
+    assert_contains(&dataset.read_depth(&step.depth[1], 7).unwrap_err().to_string(), &["camera 7"]);
+    assert_contains(
+        &dataset.read_depth("../../etc/passwd", 0).unwrap_err().to_string(),
+        &["not a relative path inside"],
+    );
+    assert_contains(
+        &dataset.read_depth("depth/none.png", 0).unwrap_err().to_string(),
+        &["depth/none.png", "cannot open"],
+    );
+}
+
+#[test]
+fn validate_checks_depth_files_and_their_count() {
+    let (_tmp, dir) = fixture();
+    // An 8-bit depth image, a 16-bit one of the wrong size, and one missing.
+    image::GrayImage::new(8, 6).save(dir.join("depth/ep-000/00000_front.png")).unwrap();
+    image::ImageBuffer::<image::Luma<u16>, _>::new(3, 3)
+        .save(dir.join("depth/ep-001/00000_front.png"))
+        .unwrap();
+    fs::remove_file(dir.join("depth/ep-002/00001_left.png")).unwrap();
+    let problems: Vec<String> = validate(&dir).iter().map(ToString::to_string).collect();
+    let expect = [
+        "episode ep-000 step 0: depth \"depth/ep-000/00000_front.png\" is L8; a depth image is 16-bit grey",
+        "episode ep-001 step 0: depth \"depth/ep-001/00000_front.png\" is (3, 3); camera \"front\" is 8x6",
+        "episode ep-002 step 1: depth file \"depth/ep-002/00001_left.png\" is missing",
+        "counts depth is 18, but 17 were found",
+    ];
+    for e in expect {
+        assert!(problems.iter().any(|p| p.contains(e) && p.contains("ds/")), "{e:?} not in {problems:#?}");
+    }
+    assert_eq!(problems.len(), expect.len(), "{problems:#?}");
+}
+
+/// Turns a version-2 dataset into the version-1 one it would have been: no depth anywhere.
+fn make_version_1(dir: &Path) {
+    rewrite(&dir.join("manifest.json"), |t| {
+        let t = t.replacen("\"version\": 2", "\"version\": 1", 1);
+        t.lines().filter(|l| !l.trim_start().starts_with("\"depth\":")).map(|l| format!("{l}\n")).collect()
+    });
+    rewrite(&dir.join("episodes.jsonl"), |mut t| {
+        while let Some(start) = t.find(",\"depth\":[") {
+            let end = start + t[start..].find(']').unwrap();
+            t.replace_range(start..=end, "");
+        }
+        t
+    });
+    fs::remove_dir_all(dir.join("depth")).unwrap();
+}
+
+#[test]
+fn version_1_datasets_are_read() {
+    let (tmp, dir) = fixture();
+    let original = fs::read_to_string(dir.join("episodes.jsonl")).unwrap();
+    make_version_1(&dir);
+    let (dataset, episodes, qa) = read_back(&dir);
+    assert_eq!((dataset.manifest().version, dataset.manifest().counts.depth), (1, 0));
+    assert_eq!((episodes.len(), qa.len()), (3, 3));
+    for (e, episode) in episodes.iter().enumerate() {
+        for (s, step) in episode.steps.iter().enumerate() {
+            assert!(step.depth.is_empty());
+            assert!(dataset.read_step_depth(step).unwrap().is_empty());
+            let frames = dataset.load_step_frames(step).unwrap();
+            assert_eq!(frames[1], frame(&cameras()[1], (e * 10 + s) as u8));
+        }
+    }
+    assert!(validate(&dir).is_empty(), "{:?}", validate(&dir));
+    // A version-1 dataset appends onto a version-2 one.
+    let both = tmp.path().join("both");
+    let mut writer = DatasetWriter::create(&both, spec(4)).unwrap();
+    writer.append(&dataset).unwrap();
+    let manifest = writer.finish().unwrap();
+    assert_eq!((manifest.version, manifest.counts.depth, manifest.counts.episodes), (2, 0, 3));
+    assert!(validate(&both).is_empty());
+
+    // A version-1 record that carries depth is refused, naming the line.
+    let second = original.lines().nth(1).unwrap().to_owned();
+    assert!(second.contains("\"depth\":["));
+    rewrite(&dir.join("episodes.jsonl"), |t| {
+        let mut lines: Vec<String> = t.lines().map(str::to_owned).collect();
+        lines[1] = second;
+        lines.join("\n") + "\n"
+    });
+    assert_contains(
+        &episode_error(&dir),
+        &[
+            "episodes.jsonl",
+            "line 2",
+            "episode ep-001 step 0",
+            "has `depth`",
+            "version-1 dataset has no depth",
+        ],
+    );
+    // So is a version-1 manifest that counts depth files.
+    rewrite(&dir.join("manifest.json"), |t| {
+        t.replacen("\"frames\": 24,", "\"frames\": 24, \"depth\": 4,", 1)
+    });
+    assert_contains(
+        &open_error(&dir),
+        &["manifest.json", "counts.depth", "is 4", "version-1 dataset has no depth"],
+    );
 }

@@ -183,6 +183,13 @@ fn annotate_depth_turns_a_recording_into_a_dataset() {
     let dataset = data::dataset::Dataset::open(&out).unwrap();
     let episode = dataset.episodes().unwrap().next().unwrap().unwrap();
     assert_eq!(episode.steps.len(), 8);
+    // The recorded depth is kept, to the millimetre, with no return as no surface.
+    let recorded = depth_of(&world, &dataset.manifest().cameras[0], &poses[0]);
+    let stored = dataset.read_depth(&episode.steps[0].depth[0], 0).unwrap();
+    assert_eq!(stored.len(), recorded.depth.len());
+    for (s, r) in stored.iter().zip(&recorded.depth) {
+        assert!(if r.is_finite() { (s - r).abs() <= 1.5e-3 } else { s.is_infinite() }, "{s} against {r}");
+    }
     // The labels agree with the simulator where both say occupied.
     let first = dataset.occupancy(episode.steps[0].occupancy.unwrap()).unwrap();
     let truth = crop_occupancy(&world, &poses[0], &GridSpec::default(), &[]);

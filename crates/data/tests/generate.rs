@@ -1,12 +1,14 @@
-//! `data generate` end to end on a small config: determinism, validity, splits by scene, and
-//! ground truth that is collision-free by an independent check.
+//! `data generate` end to end on a small config: determinism, validity, splits by scene, ground
+//! truth that is collision-free by an independent check, and depth that is the renderer's.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 use data::dataset::{Dataset, EpisodeRecord, TaskKind, validate};
-use data::generate::{DataConfig, SceneRef, generate, scene_world, split_of};
-use data::world::traversability_map;
+use data::generate::{
+    DataConfig, SceneRef, draw_episodes, generate, persons_at, prepare_scene, scene_world, split_of,
+};
+use data::world::{render, traversability_map};
 use data::{CameraMount, CameraSpec, OccupancyGrid, Pose2};
 
 mod common;
@@ -79,7 +81,9 @@ fn test_scenes_added_at_the_end_change_no_other_episode() {
     generate(&base, &a, &|_| {}).unwrap();
     generate(&more, &b, &|_| {}).unwrap();
     let (fa, fb) = (files(&a), files(&b));
-    for (name, bytes) in fa.iter().filter(|(name, _)| name.starts_with("frames/")) {
+    for (name, bytes) in
+        fa.iter().filter(|(name, _)| name.starts_with("frames/") || name.starts_with("depth/"))
+    {
         assert!(fb.get(name) == Some(bytes), "{name} changed");
     }
     let qa: BTreeSet<&[u8]> = fb["qa.jsonl"].split(|&c| c == b'\n').collect();
@@ -120,8 +124,20 @@ fn generated_data_is_valid_split_by_scene_and_collision_free() {
     assert!(validate(&dir).is_empty(), "{:?}", validate(&dir));
     assert!(manifest.counts.episodes >= 4, "most episodes find a reachable goal");
     assert!(manifest.counts.qa > 0);
+    // Format version 2: every step has every camera's depth.
+    assert_eq!(manifest.version, 2);
+    assert_eq!(manifest.counts.depth, manifest.counts.steps * config.cameras.len() as u64);
     let dataset = Dataset::open(&dir).unwrap();
     let episodes: Vec<_> = dataset.episodes().unwrap().map(Result::unwrap).collect();
+    assert!(episodes.iter().flat_map(|e| &e.steps).all(|s| s.depth.len() == config.cameras.len()));
+    let indoor = episodes.iter().find(|e| e.scene_id.starts_with("indoor")).unwrap();
+    let urban = episodes
+        .iter()
+        .find(|e| e.scene_id.starts_with("urban") && e.steps.iter().any(|s| !s.pedestrians.is_empty()))
+        .expect("an urban episode among pedestrians");
+    for episode in [indoor, urban] {
+        check_depth_is_rendered(&config, &dataset, episode);
+    }
     // Splits are by scene, in the configured order.
     let mut scene_splits: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     for e in &episodes {
@@ -187,6 +203,37 @@ fn generated_data_is_valid_split_by_scene_and_collision_free() {
     // Occupancy labels come back and are not empty.
     let sample = episodes[0].steps[0].occupancy.unwrap();
     assert!(dataset.occupancy(sample).unwrap().count() > 0);
+}
+
+/// Every step's stored depth is what the renderer sees from the step's pose (as the planner ran
+/// it, not as JSON rounds it) with the pedestrians of that moment: within half a millimetre
+/// (plus f32 rounding), and `INFINITY` where nothing is hit.
+fn check_depth_is_rendered(config: &DataConfig, dataset: &Dataset, episode: &EpisodeRecord) {
+    let prepared = prepare_scene(config, SceneRef::parse(&episode.scene_id).unwrap());
+    let index: usize = episode.episode_id.rsplit_once("-e").unwrap().1.parse().unwrap();
+    let (drawn, _) = &draw_episodes(config, &prepared)[index];
+    let dt = config.planner.controller.dt;
+    for (s, step) in episode.steps.iter().enumerate() {
+        let i = (step.time / dt).round() as usize;
+        let pose = drawn.run.poses[i];
+        assert!((pose.x - step.pose.x).abs() < 1e-9 && (pose.y - step.pose.y).abs() < 1e-9, "step {s}");
+        let persons = persons_at(config, &drawn.run.obstacles[i]);
+        assert_eq!(persons.len(), step.pedestrians.len());
+        for (c, camera) in config.cameras.iter().enumerate() {
+            let expected = render(&prepared.world, camera, &pose, &persons).depth;
+            let read = dataset.read_depth(&step.depth[c], c).unwrap();
+            assert_eq!(read.len(), expected.len());
+            assert!(expected.iter().any(|d| d.is_finite()), "{} step {s} sees something", episode.episode_id);
+            for (p, (&r, &e)) in read.iter().zip(&expected).enumerate() {
+                let close = if e.is_infinite() { r == e } else { (r - e).abs() <= 0.5e-3 + 1e-5 };
+                assert!(
+                    close,
+                    "{} step {s} camera {c} pixel {p}: read {r} m, rendered {e} m",
+                    episode.episode_id
+                );
+            }
+        }
+    }
 }
 
 #[test]

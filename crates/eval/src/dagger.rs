@@ -29,6 +29,7 @@ use data::pose::Pose2;
 use data::rng::Rng;
 use data::trajectory::Trajectory;
 use data::world::crop_occupancy;
+use image::RgbImage;
 
 use crate::closed_loop::policy::episode_seed;
 use crate::closed_loop::{
@@ -185,7 +186,8 @@ fn dagger_episode(
     let (mut steps, mut stopped, mut expert_stuck) = (Vec::new(), false, false);
     let (mut stop_labels, mut route_labels, mut contact_in_a_row) = (0, 0, 0);
     for plan in 0..plan_limit(config, episode) {
-        let frames = sim.frames(&data.cameras);
+        let rendered = sim.rendered(&data.cameras);
+        let frames: Vec<RgbImage> = rendered.iter().map(|f| f.rgb.clone()).collect();
         let observation = sim.observation(&frames, episode.goal);
         let (mut label, outcome) = expert.plan_run(&observation)?;
         let label_stops = stops(&label, config, episode, plan + 1)?;
@@ -218,6 +220,11 @@ fn dagger_episode(
                 .iter()
                 .enumerate()
                 .map(|(camera, image)| writer.write_frame(&id, plan, camera, image))
+                .collect::<Result<_, _>>()?,
+            depth: rendered
+                .iter()
+                .enumerate()
+                .map(|(camera, frame)| writer.write_depth(&id, plan, camera, &frame.depth))
                 .collect::<Result<_, _>>()?,
             trajectory: label.clone(),
             occupancy: Some(writer.add_occupancy(&occupancy)?),

@@ -59,6 +59,7 @@ fn source(dir: &Path, data: &DataConfig, edit: impl FnOnce(&mut DatasetSpec, &mu
         time: 0.0,
         pose: Pose2::new(0.0, 0.0, 0.0),
         frames: vec![writer.write_frame("original", 0, 0, &frame).unwrap()],
+        depth: vec![writer.write_depth("original", 0, 0, &vec![1.5; frame.len() / 3]).unwrap()],
         trajectory: Trajectory { waypoints: waypoints.collect() },
         occupancy: None,
         pedestrians: vec![],
@@ -77,7 +78,7 @@ fn check_round(expert_share: f64, driver: &mut dyn Policy) {
     let tmp = tempfile::tempdir().unwrap();
     let source = source(&tmp.path().join("source"), &data, |_, _| {});
     let scenes = split_episodes(&data, "train", Some(4), &config.success_distance);
-    let mut learner = GoStraight { shape: shape(&data) };
+    let mut learner = GoStraight::oracle(shape(&data));
     let out = tmp.path().join("aggregate");
     let (manifest, counts) = collect(
         &mut learner,
@@ -97,6 +98,7 @@ fn check_round(expert_share: f64, driver: &mut dyn Policy) {
     let dataset = Dataset::open(&out).unwrap();
     let episodes: Vec<EpisodeRecord> = dataset.episodes().unwrap().map(Result::unwrap).collect();
     assert_eq!(episodes[0].episode_id, "original", "the source's records come first");
+    assert_eq!(dataset.read_depth(&episodes[0].steps[0].depth[0], 0).unwrap()[0], 1.5, "with its depth");
     assert_eq!(manifest.counts.episodes as usize, 1 + counts.episodes);
     assert_eq!(manifest.counts.steps as usize, 1 + counts.steps);
     assert_eq!(counts.episodes, 4);
@@ -127,8 +129,13 @@ fn check_round(expert_share: f64, driver: &mut dyn Policy) {
                 .collect();
             let truth = crop_occupancy(&prepared.world, &step.pose, &data.grid, &persons);
             assert_eq!(dataset.occupancy(step.occupancy.unwrap()).unwrap(), truth);
-            let rendered = render(&prepared.world, &data.cameras[0], &step.pose, &persons).rgb;
-            assert_eq!(dataset.load_frame(&step.frames[0], 0).unwrap(), rendered);
+            let rendered = render(&prepared.world, &data.cameras[0], &step.pose, &persons);
+            assert_eq!(dataset.load_frame(&step.frames[0], 0).unwrap(), rendered.rgb);
+            // The depth frame as the dataset stores it: millimetres, no surface as +∞.
+            let depth = dataset.read_depth(&step.depth[0], 0).unwrap();
+            for (stored, drawn) in depth.iter().zip(&rendered.depth) {
+                assert!(stored == drawn || (stored - drawn).abs() <= 5e-4, "{stored} against {drawn}");
+            }
         }
         // The first state is the episode's start: its label is the expert's plan from there.
         let first = &dagger.steps[0];
@@ -151,7 +158,7 @@ fn check_round(expert_share: f64, driver: &mut dyn Policy) {
 #[test]
 fn dagger_records_the_learners_states_with_the_experts_labels() {
     let data = setup().1;
-    check_round(0.0, &mut GoStraight { shape: shape(&data) });
+    check_round(0.0, &mut GoStraight::oracle(shape(&data)));
 }
 
 #[test]
@@ -166,7 +173,7 @@ fn a_source_from_another_world_is_refused_and_nothing_is_written() {
     let tmp = tempfile::tempdir().unwrap();
     let source = source(&tmp.path().join("source"), &data, |spec, _| spec.grid.x.max += 1.0);
     let scenes = split_episodes(&data, "train", Some(1), &config.success_distance);
-    let mut learner = GoStraight { shape: shape(&data) };
+    let mut learner = GoStraight::oracle(shape(&data));
     let out = tmp.path().join("aggregate");
     let e = collect(
         &mut learner,
@@ -248,13 +255,14 @@ fn no_expert_motion(
 fn against_a_wall_the_route_label_leads_away_where_the_expert_has_no_motion() {
     let (config, data) = setup();
     let scenes = split_episodes(&data, "train", Some(12), &config.success_distance);
-    let mut straight = GoStraight { shape: shape(&data) };
+    let mut straight = GoStraight::oracle(shape(&data));
     let mut expert = Privileged::new(shape(&data), Privileged::lookahead_for(shape(&data), &data));
     let mut checked = 0;
     for scene in &scenes {
         for episode in &scene.episodes {
             let prepared = &scene.prepared;
             expert.begin(episode, prepared).unwrap();
+            straight.begin(episode, prepared).unwrap();
             let mut sim = Sim::new(prepared, &data, episode.start, episode.crowd.clone());
             // Straight at the goal until the body is pressed against something.
             for _ in 0..40 {

@@ -12,8 +12,12 @@ use crate::grid::GridSpec;
 
 /// Value of the manifest's `format` field.
 pub const FORMAT_NAME: &str = "span-nav-dataset";
-/// The format version this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The format version this build writes (2: with per-frame depth).
+pub const FORMAT_VERSION: u32 = 2;
+/// The format versions this build reads: 1 (no depth) and 2.
+pub const READABLE_VERSIONS: [u32; 2] = [1, 2];
+/// The first format version whose records may carry depth.
+pub const DEPTH_VERSION: u32 = 2;
 
 /// Who made the dataset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -31,6 +35,10 @@ pub struct Counts {
     pub steps: u64,
     /// Frame files written (one per camera per step, plus QA-only frames).
     pub frames: u64,
+    /// Depth image files written under `depth/` (one per camera per step with depth); absent
+    /// (0) in version 1, which has no depth.
+    #[serde(default)]
+    pub depth: u64,
     pub occupancy_samples: u64,
     pub qa: u64,
 }
@@ -86,12 +94,15 @@ impl Manifest {
             ));
         }
         match probe.get("version").and_then(|v| v.as_u64()) {
-            Some(v) if v == u64::from(FORMAT_VERSION) => {}
+            Some(v) if READABLE_VERSIONS.iter().any(|&r| u64::from(r) == v) => {}
             other => {
                 return Err(DatasetError::invalid(
                     path,
                     Location::File,
-                    format!("unknown format version {other:?}; this build reads version {FORMAT_VERSION}"),
+                    format!(
+                        "unknown format version {other:?}; this build reads versions {}",
+                        readable_versions()
+                    ),
                 ));
             }
         }
@@ -100,10 +111,34 @@ impl Manifest {
         manifest.validate().map_err(|e| DatasetError::invalid(path, Location::File, e.to_string()))?;
         Ok(manifest)
     }
+
+    /// Whether this dataset's records may carry depth (format version 2 and later).
+    pub fn has_depth_format(&self) -> bool {
+        self.version >= DEPTH_VERSION
+    }
+}
+
+/// `1 and 2`: the readable versions, for messages.
+fn readable_versions() -> String {
+    let names: Vec<String> = READABLE_VERSIONS.iter().map(u32::to_string).collect();
+    match names.split_last() {
+        Some((last, [])) => last.clone(),
+        Some((last, rest)) => format!("{} and {last}", rest.join(", ")),
+        None => String::new(),
+    }
 }
 
 impl Validate for Manifest {
     fn validate(&self) -> Result<(), Invalid> {
+        if !self.has_depth_format() && self.counts.depth != 0 {
+            return Err(Invalid::new(
+                "counts.depth",
+                format!(
+                    "is {}, but a version-{} dataset has no depth (depth needs version {DEPTH_VERSION})",
+                    self.counts.depth, self.version
+                ),
+            ));
+        }
         self.grid.validate().map_err(|e| e.within("grid"))?;
         validate_cameras(&self.cameras)?;
         if self.trajectory_waypoints == 0 {

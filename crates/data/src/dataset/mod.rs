@@ -1,16 +1,18 @@
-//! Dataset format v1: a directory of JSON metadata, PNG frames and bit-packed occupancy shards.
-//! The format is specified in `docs/dataset-format.md`; this module writes, reads and validates
-//! it.
+//! Dataset format v2: a directory of JSON metadata, PNG frames, 16-bit PNG depth images and
+//! bit-packed occupancy shards. The format is specified in `docs/dataset-format.md`; this module
+//! writes version 2 and reads, and validates, versions 1 (no depth) and 2.
 //!
 //! ```text
 //! DIR/manifest.json                    format, version, grid, cameras, counts, splits (written last)
 //! DIR/episodes.jsonl                   one EpisodeRecord per line
 //! DIR/qa.jsonl                         one QaRecord per line
 //! DIR/frames/<key>/<step>_<camera>.png RGB frames
+//! DIR/depth/<key>/<step>_<camera>.png  depth, 16-bit grey, millimetres (version 2)
 //! DIR/occupancy/index.bin              per sample: shard, CRC-32, byte offset
 //! DIR/occupancy/shard-<k>.bin          bit-packed grids back to back
 //! ```
 
+mod depth;
 mod error;
 mod manifest;
 mod reader;
@@ -19,8 +21,12 @@ mod shard;
 mod validate;
 mod writer;
 
+pub use depth::{DEPTH_DIR, NO_SURFACE_MM, metres_to_millimetres, millimetres_to_metres};
 pub use error::{DatasetError, Location};
-pub use manifest::{Counts, FORMAT_NAME, FORMAT_VERSION, Generator, Manifest, OccupancyFiles, SplitCounts};
+pub use manifest::{
+    Counts, DEPTH_VERSION, FORMAT_NAME, FORMAT_VERSION, Generator, Manifest, OccupancyFiles,
+    READABLE_VERSIONS, SplitCounts,
+};
 pub use reader::{Dataset, RecordReader};
 pub use records::{EpisodeRecord, QaKind, QaRecord, Record, RecordRules, StepRecord, TaskKind};
 pub use validate::validate;

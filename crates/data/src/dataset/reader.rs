@@ -25,7 +25,7 @@ pub struct Dataset {
 }
 
 impl Dataset {
-    /// Opens `root`, checking the manifest (format, version, grid, cameras, counts), the
+    /// Opens `root`, checking the manifest (format, version 1 or 2, grid, cameras, counts), the
     /// occupancy index and shard headers, and that every index entry lies inside its shard.
     /// Records are checked as they are read.
     pub fn open(root: &Path) -> Result<Self, DatasetError> {
@@ -103,6 +103,29 @@ impl Dataset {
     /// Loads a step's frames, one per camera in the manifest's order (`load_frame` each).
     pub fn load_step_frames(&self, step: &StepRecord) -> Result<Vec<RgbImage>, DatasetError> {
         step.frames.iter().enumerate().map(|(camera, frame)| self.load_frame(frame, camera)).collect()
+    }
+
+    /// Reads a step's depth images, one per camera in the manifest's order (`read_depth` each);
+    /// empty when the step has no depth.
+    pub fn read_step_depth(&self, step: &StepRecord) -> Result<Vec<Vec<f32>>, DatasetError> {
+        step.depth.iter().enumerate().map(|(camera, depth)| self.read_depth(depth, camera)).collect()
+    }
+
+    /// Reads a depth image referenced by a record (a path relative to the dataset) as metres
+    /// along camera `camera`'s optical axis, row-major (`width · height` values), with
+    /// `f32::INFINITY` where no surface is within range. Checks the file is a 16-bit grey PNG of
+    /// the camera's size. Values are whole millimetres (65.535 m for anything that far or
+    /// farther).
+    pub fn read_depth(&self, relative: &str, camera: usize) -> Result<Vec<f32>, DatasetError> {
+        let path = self.root.join(relative);
+        let invalid = |message: String| DatasetError::invalid(&path, Location::File, message);
+        if !is_relative_inside(relative) {
+            return Err(invalid("is not a relative path inside the dataset".into()));
+        }
+        let Some(spec) = self.manifest.cameras.get(camera) else {
+            return Err(invalid(format!("camera {camera} does not exist")));
+        };
+        super::depth::read_metres(&path, spec).map_err(invalid)
     }
 
     /// Loads a frame referenced by a record and checks it has camera `camera`'s size.

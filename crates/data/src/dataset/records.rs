@@ -47,6 +47,12 @@ pub struct StepRecord {
     pub pose: Pose2,
     /// One frame per camera, in the manifest's camera order: paths relative to the dataset.
     pub frames: Vec<String>,
+    /// Depth images (format version 2): empty when the step has no depth, otherwise one per
+    /// camera in the manifest's order, paths relative to the dataset
+    /// (`depth/<key>/<step:05>_<camera>.png`, 16-bit grey PNG in millimetres along the optical
+    /// axis; read them with `Dataset::read_depth`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub depth: Vec<String>,
     /// Ground-truth trajectory: the next `M` waypoints in the robot frame at this step.
     pub trajectory: Trajectory,
     /// Occupancy sample index for this step, or `null` when the step has no occupancy label.
@@ -114,12 +120,14 @@ impl Record for QaRecord {
 }
 
 /// What a record is checked against: the dataset's cameras, `M`, splits and occupancy count,
-/// and the directory its frame paths are relative to.
+/// whether its format has depth, and the directory its frame paths are relative to.
 #[derive(Debug, Clone)]
 pub struct RecordRules {
     /// Directory that frame paths are relative to.
     pub root: PathBuf,
     pub cameras: usize,
+    /// Whether steps may carry depth (format version 2 and later).
+    pub depth: bool,
     pub waypoints: usize,
     pub splits: Vec<String>,
     pub occupancy_samples: u64,
@@ -131,6 +139,7 @@ impl RecordRules {
         Self {
             root: root.to_owned(),
             cameras: manifest.cameras.len(),
+            depth: manifest.has_depth_format(),
             waypoints: manifest.trajectory_waypoints,
             splits: manifest.splits.keys().cloned().collect(),
             occupancy_samples: manifest.counts.occupancy_samples,
@@ -151,11 +160,39 @@ pub(crate) fn is_relative_inside(path: &str) -> bool {
     path.components().next().is_some() && path.components().all(|c| matches!(c, Component::Normal(_)))
 }
 
+/// Checks a referenced file (`kind` is `frame` or `depth`): relative, inside, present.
+fn check_file(ctx: &RecordRules, what: &str, kind: &str, file: &str, problems: &mut Vec<String>) {
+    if !is_relative_inside(file) {
+        problems.push(format!("{what}: {kind} path {file:?} is not a relative path inside the dataset"));
+    } else if !ctx.root.join(file).is_file() {
+        problems.push(format!("{what}: {kind} file {file:?} is missing"));
+    }
+}
+
 fn check_frame(ctx: &RecordRules, what: &str, frame: &str, problems: &mut Vec<String>) {
-    if !is_relative_inside(frame) {
-        problems.push(format!("{what}: frame path {frame:?} is not a relative path inside the dataset"));
-    } else if !ctx.root.join(frame).is_file() {
-        problems.push(format!("{what}: frame file {frame:?} is missing"));
+    check_file(ctx, what, "frame", frame, problems);
+}
+
+/// A step's depth: none, or one existing file per camera, and only where the format has depth.
+fn check_depth(ctx: &RecordRules, what: &str, depth: &[String], problems: &mut Vec<String>) {
+    if depth.is_empty() {
+        return;
+    }
+    if !ctx.depth {
+        problems.push(format!(
+            "{what}: has `depth`, but a version-1 dataset has no depth (depth needs format version 2)"
+        ));
+        return;
+    }
+    if depth.len() != ctx.cameras {
+        problems.push(format!(
+            "{what}: {} depth images, expected none or one per camera ({})",
+            depth.len(),
+            ctx.cameras
+        ));
+    }
+    for file in depth {
+        check_file(ctx, what, "depth", file, problems);
     }
 }
 
@@ -214,6 +251,7 @@ impl EpisodeRecord {
             for frame in &step.frames {
                 check_frame(ctx, &what, frame, &mut problems);
             }
+            check_depth(ctx, &what, &step.depth, &mut problems);
             if step.trajectory.len() != ctx.waypoints {
                 problems.push(format!(
                     "{what}: trajectory has {} waypoints, expected {}",

@@ -5,6 +5,7 @@ use std::path::Path;
 
 use rayon::prelude::*;
 
+use super::depth::{DEPTH_DIR, check_header};
 use super::error::{DatasetError, Location};
 use super::manifest::{Counts, Manifest, SplitCounts};
 use super::reader::RecordReader;
@@ -13,8 +14,9 @@ use super::shard::OccupancyStore;
 use super::{EPISODES_FILE, FRAMES_DIR, MANIFEST_FILE, QA_FILE};
 
 /// Checks every part of the dataset at `root` (manifest, occupancy index, shard headers, every
-/// sample's range and checksum, every record, every referenced frame and its size, and the
-/// manifest's counts) and returns all problems found; empty means valid.
+/// sample's range and checksum, every record, every referenced frame and its size, every
+/// referenced depth image's size and type, and the manifest's counts) and returns all problems
+/// found; empty means valid.
 pub fn validate(root: &Path) -> Vec<DatasetError> {
     let manifest = match Manifest::load(&root.join(MANIFEST_FILE)) {
         Ok(manifest) => manifest,
@@ -97,33 +99,45 @@ fn check_records<T: Record>(
     }
 }
 
-/// Each step's frame `i`, where it exists, must decode as an image of camera `i`'s size.
+/// Each step's frame `i`, where it exists, must decode as an image of camera `i`'s size, and
+/// its depth image `i` must be a 16-bit grey PNG of that size.
 fn check_frame_sizes(
     root: &Path,
     manifest: &Manifest,
     episode: &EpisodeRecord,
     at: Location,
 ) -> Vec<DatasetError> {
-    let frames: Vec<(usize, usize, &String)> = episode
+    // (step, camera, path, is depth)
+    let files: Vec<(usize, usize, &String, bool)> = episode
         .steps
         .iter()
         .enumerate()
-        .flat_map(|(s, step)| step.frames.iter().enumerate().map(move |(c, f)| (s, c, f)))
+        .flat_map(|(s, step)| {
+            let frames = step.frames.iter().enumerate().map(move |(c, f)| (s, c, f, false));
+            frames.chain(step.depth.iter().enumerate().map(move |(c, d)| (s, c, d, true)))
+        })
         .collect();
-    frames
+    files
         .par_iter()
-        .filter_map(|&(step, camera, frame)| {
+        .filter_map(|&(step, camera, file, is_depth)| {
             let spec = manifest.cameras.get(camera)?;
-            let path = root.join(frame);
-            if !is_relative_inside(frame) || !path.is_file() {
+            let path = root.join(file);
+            if !is_relative_inside(file) || !path.is_file() {
                 return None; // reported by the record's own checks
             }
-            let message = match image::image_dimensions(&path) {
-                Ok(size) if size == (spec.width, spec.height) => return None,
-                Ok(size) => format!("is {size:?}; camera {:?} is {}x{}", spec.name, spec.width, spec.height),
-                Err(e) => format!("cannot be read as an image: {e}"),
+            let (kind, message) = if is_depth {
+                ("depth", check_header(&path, spec).err()?)
+            } else {
+                let message = match image::image_dimensions(&path) {
+                    Ok(size) if size == (spec.width, spec.height) => return None,
+                    Ok(size) => {
+                        format!("is {size:?}; camera {:?} is {}x{}", spec.name, spec.width, spec.height)
+                    }
+                    Err(e) => format!("cannot be read as an image: {e}"),
+                };
+                ("frame", message)
             };
-            let what = format!("episode {} step {step}: frame {frame:?} {message}", episode.episode_id);
+            let what = format!("episode {} step {step}: {kind} {file:?} {message}", episode.episode_id);
             Some(DatasetError::invalid(root.join(EPISODES_FILE), at, what))
         })
         .collect()
@@ -157,25 +171,37 @@ fn count_files(dir: &Path) -> std::io::Result<u64> {
     Ok(n)
 }
 
+/// Files under `root/dir`, recursively; 0 when `dir` may be absent and is.
+fn files_under(root: &Path, dir: &str, may_be_absent: bool) -> Result<u64, DatasetError> {
+    let dir = root.join(dir);
+    if may_be_absent && !dir.exists() {
+        return Ok(0);
+    }
+    count_files(&dir).map_err(|e| DatasetError::io(dir, e))
+}
+
 fn check_counts(root: &Path, manifest: &Manifest, tally: &Tally) -> Vec<DatasetError> {
     let path = root.join(MANIFEST_FILE);
     let mut problems = Vec::new();
-    let mut mismatch = |what: &str, manifest: u64, found: u64| {
-        if manifest != found {
-            problems.push(DatasetError::invalid(
+    let (m, t) = (&manifest.counts, &tally.counts);
+    let counted = [
+        ("episodes", m.episodes, Ok(t.episodes)),
+        ("steps", m.steps, Ok(t.steps)),
+        ("qa", m.qa, Ok(t.qa)),
+        ("frames", m.frames, files_under(root, FRAMES_DIR, false)),
+        // A dataset without depth (every version-1 one) has no `depth/` directory.
+        ("depth", m.depth, files_under(root, DEPTH_DIR, true)),
+    ];
+    for (what, expected, found) in counted {
+        match found {
+            Ok(found) if found != expected => problems.push(DatasetError::invalid(
                 &path,
                 Location::File,
-                format!("counts {what} is {manifest}, but {found} were found"),
-            ));
+                format!("counts {what} is {expected}, but {found} were found"),
+            )),
+            Ok(_) => {}
+            Err(e) => problems.push(e),
         }
-    };
-    let (m, t) = (&manifest.counts, &tally.counts);
-    mismatch("episodes", m.episodes, t.episodes);
-    mismatch("steps", m.steps, t.steps);
-    mismatch("qa", m.qa, t.qa);
-    match count_files(&root.join(FRAMES_DIR)) {
-        Ok(frames) => mismatch("frames", m.frames, frames),
-        Err(e) => problems.push(DatasetError::io(root.join(FRAMES_DIR), e)),
     }
     for (name, expected) in &manifest.splits {
         let found = tally.splits.get(name).copied().unwrap_or_default();

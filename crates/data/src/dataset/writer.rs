@@ -11,6 +11,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use image::RgbImage;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 
+use super::depth::{DEPTH_DIR, encode_millimetres, encode_png};
 use super::error::{DatasetError, Location};
 use super::manifest::{Counts, FORMAT_NAME, FORMAT_VERSION, Generator, Manifest, SplitCounts};
 use super::reader::Dataset;
@@ -71,8 +72,8 @@ struct OpenFiles {
     occupancy: ShardSetWriter,
 }
 
-/// Writes a dataset. Frames may be written from several threads (`write_frame` takes `&self`);
-/// records and occupancy are appended in order.
+/// Writes a dataset (format version 2). Frames and depth may be written from several threads
+/// (`write_frame` and `write_depth` take `&self`); records and occupancy are appended in order.
 pub struct DatasetWriter {
     target: PathBuf,
     staging: PathBuf,
@@ -85,6 +86,8 @@ pub struct DatasetWriter {
     counts: Counts,
     splits: BTreeMap<String, SplitCounts>,
     frames: AtomicU64,
+    /// Depth files written or copied.
+    depth: AtomicU64,
 }
 
 impl DatasetWriter {
@@ -123,6 +126,7 @@ impl DatasetWriter {
         let rules = RecordRules {
             root: staging.clone(),
             cameras: spec.cameras.len(),
+            depth: true,
             waypoints: spec.trajectory_waypoints,
             splits: spec.splits.clone(),
             occupancy_samples: 0,
@@ -137,12 +141,67 @@ impl DatasetWriter {
             ids: HashSet::new(),
             counts: Counts::default(),
             frames: AtomicU64::new(0),
+            depth: AtomicU64::new(0),
         })
     }
 
     /// Relative path of the frame of `camera` (a valid index) at `step` of `key`.
     fn frame_path(&self, key: &str, step: usize, camera: usize) -> String {
         format!("{FRAMES_DIR}/{key}/{step:05}_{}.png", self.spec.cameras[camera].name)
+    }
+
+    /// Checks a frame or depth key and a camera index; returns the camera.
+    fn camera_for(&self, kind: &str, key: &str, camera: usize) -> Result<&CameraSpec, DatasetError> {
+        let invalid = |message: String| DatasetError::invalid(&self.target, Location::File, message);
+        if !is_safe_name(key) {
+            return Err(invalid(format!("{kind} key {key:?} is not [A-Za-z0-9_-.]")));
+        }
+        self.spec.cameras.get(camera).ok_or_else(|| {
+            invalid(format!("camera {camera} does not exist ({} cameras)", self.spec.cameras.len()))
+        })
+    }
+
+    /// Writes `bytes` to `relative` inside the staging directory (creating its directory).
+    fn write_file(&self, relative: &str, bytes: &[u8]) -> Result<(), DatasetError> {
+        let path = self.staging.join(relative);
+        let io = |e| DatasetError::io(self.target.join(relative), e);
+        std::fs::create_dir_all(path.parent().expect("a file path inside the dataset has a parent"))
+            .map_err(io)?;
+        std::fs::write(&path, bytes).map_err(io)
+    }
+
+    /// Writes one depth image and returns its path relative to the dataset
+    /// (`depth/<key>/<step:05>_<camera>.png`), for a step record's `depth`.
+    ///
+    /// `depth` is metres along `camera`'s optical axis, row-major, `width · height` values;
+    /// `f32::INFINITY` means no surface within range. It is stored as 16-bit grey PNG in
+    /// millimetres, rounded (0 = no surface; finite depths from 65.5345 m on saturate at 65535).
+    /// NaN, negative values and `-∞` are refused.
+    pub fn write_depth(
+        &self,
+        key: &str,
+        step: usize,
+        camera: usize,
+        depth: &[f32],
+    ) -> Result<String, DatasetError> {
+        let spec = self.camera_for("depth", key, camera)?;
+        let relative = format!("{DEPTH_DIR}/{key}/{step:05}_{}.png", spec.name);
+        let invalid =
+            |message: String| DatasetError::invalid(self.target.join(&relative), Location::File, message);
+        let (width, height) = (spec.width as usize, spec.height as usize);
+        if depth.len() != width * height {
+            return Err(invalid(format!(
+                "{} depth values; camera {:?} is {width}x{height} = {} pixels",
+                depth.len(),
+                spec.name,
+                width * height
+            )));
+        }
+        let millimetres = encode_millimetres(depth, width).map_err(invalid)?;
+        let bytes = encode_png(spec.width, spec.height, millimetres).map_err(invalid)?;
+        self.write_file(&relative, &bytes)?;
+        self.depth.fetch_add(1, Ordering::Relaxed);
+        Ok(relative)
     }
 
     /// Writes one RGB frame as PNG and returns its path relative to the dataset, for a record's
@@ -155,15 +214,7 @@ impl DatasetWriter {
         image: &RgbImage,
     ) -> Result<String, DatasetError> {
         let invalid = |message: String| DatasetError::invalid(&self.target, Location::File, message);
-        if !is_safe_name(key) {
-            return Err(invalid(format!("frame key {key:?} is not [A-Za-z0-9_-.]")));
-        }
-        let Some(spec) = self.spec.cameras.get(camera) else {
-            return Err(invalid(format!(
-                "camera {camera} does not exist ({} cameras)",
-                self.spec.cameras.len()
-            )));
-        };
+        let spec = self.camera_for("frame", key, camera)?;
         let relative = self.frame_path(key, step, camera);
         if image.dimensions() != (spec.width, spec.height) {
             return Err(invalid(format!(
@@ -187,10 +238,11 @@ impl DatasetWriter {
         Ok(relative)
     }
 
-    /// Copies the frame `relative` of `source` (a path relative to that dataset) to the same
-    /// relative path here, as a hard link where the file system allows one, and returns the path.
-    /// A frame already copied is not copied or counted again.
-    fn copy_frame(&self, source: &Dataset, relative: &str) -> Result<String, DatasetError> {
+    /// Copies the file `relative` of `source` (a frame or depth image, by its path relative to
+    /// that dataset) to the same relative path here, as a hard link where the file system allows
+    /// one, counts it in `count` and returns the path. A file already copied is not copied or
+    /// counted again.
+    fn copy_file(&self, source: &Dataset, relative: &str, count: &AtomicU64) -> Result<String, DatasetError> {
         let from = source.root().join(relative);
         if !is_relative_inside(relative) {
             return Err(DatasetError::invalid(
@@ -208,15 +260,16 @@ impl DatasetWriter {
         if std::fs::hard_link(&from, &to).is_err() {
             std::fs::copy(&from, &to).map_err(|e| DatasetError::io(&from, e))?;
         }
-        self.frames.fetch_add(1, Ordering::Relaxed);
+        count.fetch_add(1, Ordering::Relaxed);
         Ok(relative.to_owned())
     }
 
-    /// Appends every episode and QA record of `source`, with their frames (at the same relative
-    /// paths) and occupancy samples (renumbered). `source` must have this dataset's grid, cameras
-    /// and trajectory waypoints, and its records' splits and ids must be new here: this is how
-    /// datasets are aggregated (for example a DAgger round's episodes onto the data they were
-    /// collected with).
+    /// Appends every episode and QA record of `source`, with their frames and depth images (at
+    /// the same relative paths) and occupancy samples (renumbered). `source` may be of either
+    /// readable format version (a version-1 source has no depth), must have this dataset's grid,
+    /// cameras and trajectory waypoints, and its records' splits and ids must be new here: this
+    /// is how datasets are aggregated (for example a DAgger round's episodes onto the data they
+    /// were collected with).
     pub fn append(&mut self, source: &Dataset) -> Result<(), DatasetError> {
         let m = source.manifest();
         let mismatch = |what: &str| {
@@ -239,7 +292,10 @@ impl DatasetWriter {
             let mut episode = record?;
             for step in &mut episode.steps {
                 for frame in &mut step.frames {
-                    *frame = self.copy_frame(source, frame)?;
+                    *frame = self.copy_file(source, frame, &self.frames)?;
+                }
+                for depth in &mut step.depth {
+                    *depth = self.copy_file(source, depth, &self.depth)?;
                 }
                 if let Some(sample) = step.occupancy {
                     step.occupancy = Some(self.add_occupancy(&source.occupancy(sample)?)?);
@@ -250,7 +306,7 @@ impl DatasetWriter {
         for record in source.qa()? {
             let mut qa = record?;
             for frame in &mut qa.frames {
-                *frame = self.copy_frame(source, frame)?;
+                *frame = self.copy_file(source, frame, &self.frames)?;
             }
             self.add_qa(&qa)?;
         }
@@ -284,7 +340,8 @@ impl DatasetWriter {
         }
     }
 
-    /// Checks and appends an episode. Its frames and occupancy must have been written first.
+    /// Checks and appends an episode. Its frames, depth and occupancy must have been written
+    /// first.
     pub fn add_episode(&mut self, episode: &EpisodeRecord) -> Result<(), DatasetError> {
         self.check(episode, &self.files().episodes, &episode.episode_id)?;
         self.files_mut().episodes.write(episode)?;
@@ -316,6 +373,7 @@ impl DatasetWriter {
         files.episodes.finish()?;
         files.qa.finish()?;
         self.counts.frames = self.frames.load(Ordering::Relaxed);
+        self.counts.depth = self.depth.load(Ordering::Relaxed);
         let manifest = Manifest {
             format: FORMAT_NAME.to_owned(),
             version: FORMAT_VERSION,

@@ -1,5 +1,6 @@
 //! `data generate`: procedural scenes, planner-driven episodes, rendered frames, occupancy
-//! labels, ground-truth trajectories, instructions and QA, written as a dataset (format v1).
+//! labels, ground-truth trajectories, instructions and QA, written as a dataset (format v2: every
+//! step carries every camera's depth).
 //!
 //! Scenes are simulated in parallel and written in scene order, so the same config gives the
 //! same bytes. Splits are by scene: the test scenes are never seen in training.
@@ -49,8 +50,9 @@ struct SimStep {
     pose: Pose2,
     pedestrians: Vec<[f64; 3]>,
     frames: Vec<RgbImage>,
-    /// Depth seen by the first camera, for the QA's visibility checks.
-    depth: Vec<f32>,
+    /// Depth per camera (metres along the optical axis, row-major, `f32::INFINITY` for no
+    /// surface): written with the step, and the first camera's feeds the QA's visibility checks.
+    depth: Vec<Vec<f32>>,
     trajectory: Trajectory,
     occupancy: Option<OccupancyGrid>,
 }
@@ -199,11 +201,18 @@ fn write_scene(writer: &mut DatasetWriter, config: &DataConfig, scene: SimScene)
                 .enumerate()
                 .map(|(c, image)| writer.write_frame(&id, s, c, image))
                 .collect::<Result<Vec<_>, _>>()?;
+            let depth = step
+                .depth
+                .iter()
+                .enumerate()
+                .map(|(c, depth)| writer.write_depth(&id, s, c, depth))
+                .collect::<Result<Vec<_>, _>>()?;
             let occupancy = step.occupancy.as_ref().map(|o| writer.add_occupancy(o)).transpose()?;
             steps.push(StepRecord {
                 time: step.time,
                 pose: step.pose,
                 frames,
+                depth,
                 trajectory: step.trajectory,
                 occupancy,
                 pedestrians: step.pedestrians,
@@ -406,10 +415,12 @@ fn record_episode(config: &DataConfig, world: &VoxelWorld, drawn: DrawnEpisode, 
         .map(|i| {
             let pose = run.poses[i];
             let persons = persons_at(config, &run.obstacles[i]);
-            let mut rendered = config.cameras.iter().map(|c| render(world, c, &pose, &persons));
-            let first = rendered.next().expect("a dataset has cameras");
-            let depth = first.depth;
-            let frames = std::iter::once(first.rgb).chain(rendered.map(|f| f.rgb)).collect();
+            let (frames, depth) = config
+                .cameras
+                .iter()
+                .map(|c| render(world, c, &pose, &persons))
+                .map(|f| (f.rgb, f.depth))
+                .unzip();
             let annotated = rng.chance(config.annotated_fraction);
             let occupancy = annotated.then(|| crop_occupancy(world, &pose, &config.grid, &persons));
             let t = &config.trajectory;
@@ -433,7 +444,7 @@ fn draft_qa(config: &DataConfig, world: &VoxelWorld, steps: &[SimStep], rng: &mu
             let s = rng.below(steps.len() as u64) as usize;
             let step = &steps[s];
             let camera = &config.cameras[0];
-            let visible = visible_objects(world, camera, &step.pose, &step.depth);
+            let visible = visible_objects(world, camera, &step.pose, &step.depth[0]);
             if let Some((question, answer)) =
                 image_qa(world, &visible, step.occupancy.as_ref(), &config.grid, rng)
             {

@@ -178,6 +178,10 @@ pub fn annotate_recording(
             .map_err(|e| file_error(out, format!("frame {k} (t = {} s): {e}", frame.time)))?;
         let picture = frame.rgb.clone().unwrap_or_else(|| depth_picture(&frame.depth));
         let path = writer.write_frame(id, k, 0, &picture)?;
+        // The recording's 0 (no return) is the dataset's "no surface".
+        let metres: Vec<f32> =
+            frame.depth.depth.iter().map(|&d| if d > 0.0 { d } else { f32::INFINITY }).collect();
+        let depth = writer.write_depth(id, k, 0, &metres)?;
         let occupancy = writer.add_occupancy(&labels.occupied)?;
         let trajectory =
             Trajectory::from_world_path(&frame.pose, &poses[k..], options.spacing, options.waypoints)
@@ -186,6 +190,7 @@ pub fn annotate_recording(
             time: frame.time - frames[0].time,
             pose: frame.pose,
             frames: vec![path],
+            depth: vec![depth],
             trajectory,
             occupancy: Some(occupancy),
             pedestrians: Vec::new(),

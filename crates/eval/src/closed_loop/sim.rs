@@ -15,7 +15,7 @@ use data::camera::CameraSpec;
 use data::generate::{DataConfig, PreparedScene, persons_at};
 use data::planner::{Command, Crowd, Footprint, RobotConfig, Walkers, integrate};
 use data::pose::Pose2;
-use data::world::{Person, render};
+use data::world::{Frame, Person, render};
 use image::RgbImage;
 
 use super::policy::Observation;
@@ -70,8 +70,13 @@ impl<'a> Sim<'a> {
 
     /// Each camera's frame at the robot's pose, in camera order.
     pub fn frames(&self, cameras: &[CameraSpec]) -> Vec<RgbImage> {
+        self.rendered(cameras).into_iter().map(|f| f.rgb).collect()
+    }
+
+    /// What `cameras` see now, RGB and depth.
+    pub fn rendered(&self, cameras: &[CameraSpec]) -> Vec<Frame> {
         let persons = self.persons();
-        cameras.iter().map(|c| render(&self.scene.world, c, &self.pose, &persons).rgb).collect()
+        cameras.iter().map(|c| render(&self.scene.world, c, &self.pose, &persons)).collect()
     }
 
     /// What a policy sees now: `frames` (rendered at this pose, or none) and the episode's goal.
