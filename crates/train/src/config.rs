@@ -15,7 +15,7 @@ use crate::optim::OptimConfig;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
-    /// Dataset directory (format v1), relative to the working directory.
+    /// Dataset directory (format v2, or v1 without depth), relative to the working directory.
     pub dataset: PathBuf,
     /// Fixes model initialisation, data order and every random choice of a run.
     #[serde(default = "default_seed")]
@@ -33,6 +33,9 @@ pub struct TrainConfig {
     pub stage1: StageRun,
     #[serde(default = "StageRun::stage2")]
     pub stage2: StageRun,
+    /// `train vlm-pretrain`: the world pretraining that stands in for a pretrained VLM.
+    #[serde(default)]
+    pub vlm_pretrain: WorldPretrainRun,
 }
 
 /// `[vlm]`: where the vision-language model comes from.
@@ -180,6 +183,96 @@ impl Default for StageRun {
     }
 }
 
+/// `[vlm_pretrain]`: world pretraining (`train vlm-pretrain`), the VLM trained on the
+/// simulator's dense labels where no pretrained Qwen3-VL is at hand (`crate::world`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WorldPretrainRun {
+    pub steps: u64,
+    /// Frame rows (per-patch depth and bird's-eye occupancy) per step.
+    pub batch_size: usize,
+    /// QA rows per step (0: none).
+    pub qa_batch_size: usize,
+    /// Instruction-grounding rows per step (0: none): a VLN instruction beside a walk, its own or
+    /// another's, answered `yes` or `no`.
+    pub grounding_batch_size: usize,
+    /// Frames shown of a walk in a grounding row, evenly spaced from its start to its end.
+    pub grounding_frames: usize,
+    /// Occupancy voxels pooled per bird's-eye cell along x and along y.
+    pub bev_pool: usize,
+    pub log_every: u64,
+    pub checkpoint_every: u64,
+    pub keep_checkpoints: usize,
+    /// Validation rows of each kind evaluated at the end.
+    pub val_rows: usize,
+    pub loss: WorldLossWeights,
+    /// The VLM's optimisation.
+    pub optim: OptimConfig,
+    /// Learning rate of the depth and bird's-eye heads.
+    pub head_lr: f64,
+}
+
+impl Default for WorldPretrainRun {
+    fn default() -> Self {
+        Self {
+            steps: 300,
+            batch_size: 8,
+            qa_batch_size: 2,
+            grounding_batch_size: 2,
+            grounding_frames: 4,
+            bev_pool: 10,
+            log_every: 10,
+            checkpoint_every: 100,
+            keep_checkpoints: 2,
+            val_rows: 32,
+            loss: WorldLossWeights::default(),
+            optim: OptimConfig::default(),
+            head_lr: 1e-3,
+        }
+    }
+}
+
+/// Weights of world pretraining's loss terms.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WorldLossWeights {
+    /// Mean squared error of each patch's log-depth.
+    pub depth: f64,
+    /// Binary cross-entropy of the bird's-eye occupancy cells.
+    pub bev: f64,
+    pub qa: f64,
+    pub grounding: f64,
+}
+
+impl Default for WorldLossWeights {
+    fn default() -> Self {
+        Self { depth: 1.0, bev: 1.0, qa: 1.0, grounding: 1.0 }
+    }
+}
+
+impl Validate for WorldPretrainRun {
+    fn validate(&self) -> Result<(), Invalid> {
+        require_counts(&[
+            ("steps", self.steps),
+            ("batch_size", self.batch_size as u64),
+            ("grounding_frames", self.grounding_frames as u64),
+            ("bev_pool", self.bev_pool as u64),
+            ("log_every", self.log_every),
+            ("checkpoint_every", self.checkpoint_every),
+            ("keep_checkpoints", self.keep_checkpoints as u64),
+        ])?;
+        let l = &self.loss;
+        require_weights(&[
+            ("loss.depth", l.depth),
+            ("loss.bev", l.bev),
+            ("loss.qa", l.qa),
+            ("loss.grounding", l.grounding),
+        ])?;
+        data::config::require_positive("head_lr", self.head_lr)?;
+        self.optim.validate().map_err(|e| e.within("optim"))
+    }
+}
+
 fn default_seed() -> u64 {
     42
 }
@@ -315,6 +408,7 @@ impl Validate for TrainConfig {
         }
         self.stage1.validate().map_err(|e| e.within("stage1"))?;
         self.stage2.validate().map_err(|e| e.within("stage2"))?;
+        self.vlm_pretrain.validate().map_err(|e| e.within("vlm_pretrain"))?;
         for (stage, config) in [("stage1", &self.stage1), ("stage2", &self.stage2)] {
             let epsilon = config.loss.other_modes;
             if epsilon > 0.0 && self.span_nav.action_head.modes == 1 {

@@ -1,4 +1,5 @@
-//! `train`: `cargo run --release -p train -- vqvae --config configs/tiny.toml --out runs/vqvae`.
+//! `train`: `cargo run --release -p train -- vqvae --config configs/tiny.toml --out runs/vqvae`;
+//! `vlm-pretrain`, `stage1`, `stage2` and `export` likewise (`docs/training.md`).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -8,6 +9,7 @@ use clap::{Parser, Subcommand};
 use model::backend::BackendKind;
 use train::span::{self, StageArgs, StageKind};
 use train::vqvae::{self, VqVaeArgs};
+use train::world::{self, WorldArgs};
 
 #[derive(Parser)]
 #[command(
@@ -26,6 +28,15 @@ enum Command {
     /// The run directory gets config.toml, metrics.jsonl, checkpoints/, report.json and
     /// model.safetensors.
     Vqvae {
+        #[command(flatten)]
+        run: RunCli,
+    },
+    /// World pretraining: the random VLM of `[vlm] config` learns the dataset's world from its
+    /// dense labels (per-patch depth, bird's-eye occupancy, QA, instruction grounding).
+    ///
+    /// The run directory gets the run contract and the VLM in HF layout (config.json,
+    /// model.safetensors, tokenizer.json), which `[vlm] weights` loads.
+    VlmPretrain {
         #[command(flatten)]
         run: RunCli,
     },
@@ -98,6 +109,25 @@ fn run(cli: Cli) -> Result<()> {
                 report.val_iou_quantized,
                 report.codebook_perplexity,
                 100.0 * report.codebook_usage
+            );
+        }
+        Command::VlmPretrain { run: RunCli { config, out, backend, max_steps, resume } } => {
+            backend.pin_default_device();
+            let r = world::run(&WorldArgs { config, out: out.clone(), backend, max_steps, resume })?;
+            let optional = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.4}"));
+            println!(
+                "{}: {} steps; val depth {:.4} (constant {:.4}), bird's-eye BCE {} (constant {}), IoU {}, QA {}, \
+                 grounding {} (accuracy {})",
+                out.display(),
+                r.steps,
+                r.val_depth,
+                r.val_depth_constant,
+                optional(r.val_bev),
+                optional(r.val_bev_constant),
+                optional(r.val_bev_iou),
+                optional(r.val_qa),
+                optional(r.val_grounding),
+                optional(r.val_grounding_accuracy)
             );
         }
         Command::Stage1 { run } => stage(StageKind::One, run, None)?,

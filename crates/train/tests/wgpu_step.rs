@@ -2,7 +2,7 @@
 //! AdamW) on wgpu equals the same step on flex within 1e-4. On a machine without a GPU, wgpu
 //! runs on Mesa's software Vulkan (lavapipe); the first step compiles kernels for minutes.
 //!
-//! `cargo test -p train --features wgpu --test wgpu_step` (`.ci/run` runs it).
+//! `cargo test -p train --features wgpu --release --test wgpu_step` (`.ci/run` runs it).
 #![cfg(feature = "wgpu")]
 
 use burn::module::Module;

@@ -15,7 +15,8 @@ pub mod sequence;
 pub use bundle::{Bundle, BundleConfig, applied_fully, image_processor, load_bundle, save_bundle};
 pub use config::{ActionHeadConfig, HistoryConfig, ProjectorConfig, SpanNavConfig, SpatialMode};
 pub use model::{
-    Forcing, FrameTokens, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, QaInput, QaOutput, SpanNav,
+    Forcing, FrameRow, FrameTokens, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, QaInput, QaOutput,
+    RowStates, SpanNav,
 };
 pub use planner::{Plan, PlannerSession};
 pub use projector::ActionModes;

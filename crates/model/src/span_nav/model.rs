@@ -146,6 +146,25 @@ pub struct QaOutput {
     pub targets: Vec<u32>,
 }
 
+/// One row of text around full-resolution frames, `[prefix][frames][suffix]`, whose decoder
+/// states are read directly (world pretraining's dense heads).
+#[derive(Debug, Clone)]
+pub struct FrameRow {
+    pub prefix: Vec<u32>,
+    pub frames: Vec<FrameTokens>,
+    pub suffix: Vec<u32>,
+}
+
+/// The decoder's last hidden states over a batch of [`FrameRow`]s (left-padded).
+#[derive(Debug, Clone)]
+pub struct RowStates {
+    /// `[B, S, hidden]`.
+    pub hidden: Tensor<3>,
+    /// Per row, per frame: the columns of its visual tokens, in the order of the frame's
+    /// `FrameTokens::embeds` (row-major over its grid).
+    pub visual_columns: Vec<Vec<Vec<usize>>>,
+}
+
 /// Which parts get no gradient.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -620,6 +639,44 @@ impl SpanNav {
             z_target,
             vq_loss,
         })
+    }
+
+    /// The decoder's last hidden states over `[prefix][frames][suffix]` rows, with the columns of
+    /// each frame's visual tokens; a row's last token is column `S - 1`.
+    pub fn frame_rows(&self, inputs: &[FrameRow]) -> Result<RowStates, InputError> {
+        if inputs.is_empty() || inputs.iter().any(|r| r.prefix.is_empty() && r.frames.is_empty()) {
+            return Err(InputError::new(
+                "a batch of frame rows needs at least one row, each with text or frames",
+            ));
+        }
+        let mut rows = Vec::with_capacity(inputs.len());
+        let mut frames = Vec::new();
+        // The frame index within its row of each frame of the batch.
+        let mut index_in_row = Vec::new();
+        for input in inputs {
+            let mut row = vec![Segment::Text(input.prefix.clone())];
+            for (k, f) in input.frames.iter().enumerate() {
+                row.push(Segment::Frame(frames.len()));
+                frames.push((f, None));
+                index_in_row.push(k);
+            }
+            row.push(Segment::Text(input.suffix.clone()));
+            rows.push(row);
+        }
+        let e = self.embed(rows, frames)?;
+        let mut visual_columns: Vec<Vec<Vec<usize>>> = inputs
+            .iter()
+            .map(|r| r.frames.iter().map(|f| vec![0; f.grid[0] * f.grid[1]]).collect())
+            .collect();
+        for (r, row) in e.layout.slots.iter().enumerate() {
+            for (c, slot) in row.iter().enumerate() {
+                if let Slot::Visual { frame, token } = *slot {
+                    visual_columns[r][index_in_row[frame]][token] = c;
+                }
+            }
+        }
+        let s = e.layout.len();
+        Ok(RowStates { hidden: self.run(&e, 0..s, None, None), visual_columns })
     }
 
     /// The QA path: answer-token logits through the LM head.

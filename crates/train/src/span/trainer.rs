@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use burn::module::{Module, ModuleVisitor, Param};
+use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
@@ -33,15 +33,17 @@ use super::tokenizer::train_tokenizer;
 use crate::checkpoint::TrainState;
 use crate::clip::clip_global_norm;
 use crate::config::{StageRun, TrainConfig};
+use crate::param_groups::{ModuleVisit, split_off};
 use crate::progress::step_bar;
 use crate::run_dir::{CONFIG_FILE, write_atomic};
 use crate::setup::{Setup, check_grid, open_dataset, setup};
+use crate::window::Window;
 
 /// The final weights of a stage, in its run directory.
 pub const MODEL_FILE: &str = "model.bpk";
 pub const TOKENIZER_FILE: &str = "tokenizer.json";
 pub const VLM_CONFIG_FILE: &str = "vlm.json";
-const OPTIMIZER_FILE: &str = "optimizer.bpk";
+pub(crate) const OPTIMIZER_FILE: &str = "optimizer.bpk";
 /// The loss curves of the run (`train::plot`).
 pub const LOSS_PLOT: &str = "loss.png";
 
@@ -112,7 +114,11 @@ impl StageKind {
 }
 
 /// The random VLM's config with the tokenizer's vocabulary and special-token ids.
-fn fit_to_tokenizer(mut vlm: Qwen3VlConfig, tokenizer: &Tokenizer, path: &Path) -> Result<Qwen3VlConfig> {
+pub(crate) fn fit_to_tokenizer(
+    mut vlm: Qwen3VlConfig,
+    tokenizer: &Tokenizer,
+    path: &Path,
+) -> Result<Qwen3VlConfig> {
     let id = |name: &str| {
         tokenizer
             .token_id(name)
@@ -136,39 +142,9 @@ fn head_modules(model: &SpanNav) -> Vec<&dyn ModuleVisit> {
     parts
 }
 
-/// Object-safe visiting of a module by the gradient mover.
-trait ModuleVisit {
-    fn visit_mover(&self, mover: &mut Mover);
-}
-
-impl<M: Module> ModuleVisit for M {
-    fn visit_mover(&self, mover: &mut Mover) {
-        self.visit(mover);
-    }
-}
-
-/// Moves the visited parameters' gradients from one set to another.
-struct Mover<'a> {
-    from: &'a mut GradientsParams,
-    to: GradientsParams,
-}
-
-impl ModuleVisitor for Mover<'_> {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        if let Some(g) = self.from.remove::<D>(param.id) {
-            self.to.register(param.id, g);
-        }
-    }
-}
-
 /// Splits `grads` into (backbone, heads).
-fn split_heads(model: &SpanNav, mut grads: GradientsParams) -> (GradientsParams, GradientsParams) {
-    let mut mover = Mover { from: &mut grads, to: GradientsParams::new() };
-    for part in head_modules(model) {
-        part.visit_mover(&mut mover);
-    }
-    let heads = mover.to;
-    (grads, heads)
+fn split_heads(model: &SpanNav, grads: GradientsParams) -> (GradientsParams, GradientsParams) {
+    split_off(&head_modules(model), grads)
 }
 
 /// Stage 2's `--from`, checked to be a finished stage-1 run.
@@ -307,29 +283,6 @@ fn build(
         }
     }
     Ok((model.freeze(stage.run_config(config).freeze), tokenizer, vlm))
-}
-
-/// Running means of the loss terms over a logging window.
-#[derive(Default)]
-struct Window {
-    sums: BTreeMap<String, f64>,
-    micro_batches: u64,
-    rows: u64,
-    seconds: f64,
-}
-
-impl Window {
-    fn add(&mut self, terms: &[(&'static str, f64)]) {
-        for (name, v) in terms {
-            *self.sums.entry((*name).to_owned()).or_default() += v;
-        }
-        self.micro_batches += 1;
-    }
-
-    fn means(&self) -> BTreeMap<String, f64> {
-        let n = self.micro_batches.max(1) as f64;
-        self.sums.iter().map(|(k, v)| (k.clone(), v / n)).collect()
-    }
 }
 
 /// Runs a stage; returns what it wrote to `report.json`.

@@ -1,0 +1,503 @@
+//! `train vlm-pretrain`: the loop. Each step draws `batch_size` frame rows, `qa_batch_size` QA
+//! rows and `grounding_batch_size` grounding rows (`rows`), and minimises
+//! `w_depth·L_depth + w_bev·L_bev + w_qa·L_qa + w_grounding·L_grounding`: the mean squared error of
+//! every patch's log-depth predicted from its visual token's last hidden state by a linear head,
+//! the binary cross-entropy of the bird's-eye occupancy predicted from the row's last state by
+//! another, and the cross entropy of the QA and grounding answers through the LM head. AdamW
+//! with warmup + cosine (`head_lr` for the two heads), global-norm clipping, checkpoints with an
+//! exact `--resume`, a stop on a non-finite loss.
+//!
+//! The run directory holds the contract (`config.toml`, `metrics.jsonl`, `checkpoints/`,
+//! `report.json`, written last) and the pretrained VLM in HF layout: `config.json`,
+//! `model.safetensors` (HF tensor names) and `tokenizer.json`, which `[vlm] weights` loads as it
+//! loads a real Qwen3-VL directory. The heads are not part of it.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use data::dataset::Dataset;
+use model::backend::BackendKind;
+use model::qwen3vl::Qwen3VlConfig;
+use model::qwen3vl::save::save_weights;
+use model::qwen3vl::tokenizer::Tokenizer;
+use model::span_nav::{QaOutput, SpanNav, SpanNavConfig, image_processor};
+use occ_vqvae::loss::bce_with_logits;
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+use super::rows::{FrameBatch, WorldRows, grounding_answer, grounding_question};
+use super::targets::bev_len;
+use crate::checkpoint::TrainState;
+use crate::clip::clip_global_norm;
+use crate::config::{TrainConfig, WorldPretrainRun};
+use crate::param_groups::split_off;
+use crate::progress::step_bar;
+use crate::run_dir::{CONFIG_FILE, write_atomic};
+use crate::setup::{open_dataset, setup};
+use crate::span::batch::Inputs;
+use crate::span::losses::qa_loss;
+use crate::span::samples::{Corpus, batch_rng};
+use crate::span::tokenizer::train_tokenizer;
+use crate::span::trainer::{OPTIMIZER_FILE, TOKENIZER_FILE, fit_to_tokenizer};
+use crate::window::Window;
+
+/// The pretrained VLM's files in the run directory (an HF Qwen3-VL directory).
+pub const HF_CONFIG_FILE: &str = "config.json";
+pub const HF_WEIGHTS_FILE: &str = "model.safetensors";
+/// The VLM and its heads, in a checkpoint.
+const MODEL_FILE: &str = "model.bpk";
+
+/// What `train vlm-pretrain` was asked to do.
+#[derive(Debug, Clone)]
+pub struct WorldArgs {
+    pub config: Option<PathBuf>,
+    pub out: PathBuf,
+    pub backend: BackendKind,
+    pub max_steps: Option<u64>,
+    pub resume: bool,
+}
+
+/// The VLM (inside a SpanNav without its spatial side, whose layout and QA path it uses) and the
+/// dense heads of world pretraining.
+#[derive(Module, Debug)]
+pub struct WorldModel {
+    pub nav: SpanNav,
+    /// `[hidden] → [merge²]`: each patch's log-depth from its visual token's last state.
+    pub depth: Linear,
+    /// `[hidden] → [cells]`: the bird's-eye occupancy logits from the row's last state.
+    pub bev: Linear,
+}
+
+impl WorldModel {
+    pub fn new(span_nav: &SpanNavConfig, vlm: &Qwen3VlConfig, bev_cells: usize, device: &Device) -> Self {
+        let config = SpanNavConfig { occupancy: false, cot: false, ..span_nav.clone() };
+        let nav = SpanNav::new(&config, vlm, &Default::default(), device);
+        let hidden = vlm.text.hidden_size;
+        let merge = vlm.vision.spatial_merge_size;
+        Self {
+            nav,
+            depth: LinearConfig::new(hidden, merge * merge).init(device),
+            bev: LinearConfig::new(hidden, bev_cells).init(device),
+        }
+    }
+
+    /// `L_depth`, and the bird's-eye logits `[A, cells]` of the labelled rows with `L_bev`.
+    pub fn frame_losses(&self, batch: &FrameBatch) -> Result<(Tensor<1>, Option<(Tensor<1>, Tensor<2>)>)> {
+        let states = self.nav.frame_rows(&batch.rows)?;
+        let [b, s, hidden] = states.hidden.dims();
+        let flat = states.hidden.reshape([b * s, hidden]);
+        let device = flat.device();
+        let select = |rows: Vec<i64>| {
+            let n = rows.len();
+            flat.clone().select(0, Tensor::<1, Int>::from_data(TensorData::new(rows, [n]), &device))
+        };
+        let visual: Vec<i64> = states
+            .visual_columns
+            .iter()
+            .enumerate()
+            .flat_map(|(r, frames)| frames.iter().flatten().map(move |&c| (r * s + c) as i64))
+            .collect();
+        let depth = (self.depth.forward(select(visual)) - batch.depth.clone()).powi_scalar(2).mean();
+        let bev = batch.bev.as_ref().map(|(targets, rows)| {
+            let logits = self.bev.forward(select(rows.iter().map(|&r| (r * s + s - 1) as i64).collect()));
+            (bce_with_logits(logits.clone(), targets.clone()), logits)
+        });
+        Ok((depth, bev))
+    }
+}
+
+/// `report.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WorldReport {
+    pub backend: BackendKind,
+    pub steps: u64,
+    pub total_steps: u64,
+    pub train_seconds: f64,
+    /// Frame, QA and grounding rows per second of training.
+    pub samples_per_second: f64,
+    /// Each loss term's mean over the first and the last logging window of this invocation.
+    pub first_losses: BTreeMap<String, f64>,
+    pub last_losses: BTreeMap<String, f64>,
+    /// On the validation split: `L_depth`, and that of the best constant (each patch position's
+    /// mean log-depth over the same rows), which a model that ignores its frames cannot beat.
+    pub val_depth: f64,
+    pub val_depth_constant: f64,
+    /// `L_bev`, its best constant (each cell's occupied fraction over the same rows) and the
+    /// occupied cells' IoU (logit > 0), where the rows have occupancy labels.
+    pub val_bev: Option<f64>,
+    pub val_bev_constant: Option<f64>,
+    pub val_bev_iou: Option<f64>,
+    pub val_qa: Option<f64>,
+    /// `L_grounding` and the share of rows whose answer is predicted exactly (every token the
+    /// argmax), where the split has two VLN episodes or more.
+    pub val_grounding: Option<f64>,
+    pub val_grounding_accuracy: Option<f64>,
+}
+
+/// What a run trains and validates on.
+struct WorldData {
+    dataset: Dataset,
+    train: Corpus,
+    val: Corpus,
+    train_rows: WorldRows,
+    val_rows: WorldRows,
+}
+
+/// Checks the run's input before its directory exists; the data it loads on the way.
+fn check(config: &TrainConfig, config_path: &Path) -> Result<WorldData> {
+    let dataset = open_dataset(config, config_path)?;
+    let train = Corpus::load(&dataset, "train", false, &[])?;
+    let val = Corpus::load(&dataset, "val", false, &[])?;
+    let train_rows = WorldRows::new(&dataset, &train)?;
+    let val_rows = WorldRows::new(&dataset, &val)?;
+    Qwen3VlConfig::load(&config.vlm.config)
+        .with_context(|| format!("{}: key `vlm.config`", config_path.display()))?;
+    Ok(WorldData { dataset, train, val, train_rows, val_rows })
+}
+
+/// Runs world pretraining; returns what it wrote to `report.json`.
+pub fn run(args: &WorldArgs) -> Result<WorldReport> {
+    let mut loaded = None;
+    let setup = setup(
+        args.config.as_deref(),
+        &args.out,
+        args.resume,
+        |c| c.vlm_pretrain.keep_checkpoints,
+        |config, path| {
+            loaded = Some(check(config, path)?);
+            Ok(())
+        },
+    )?;
+    let WorldData { dataset, train: corpus, val, train_rows: rows, val_rows } =
+        loaded.expect("loaded by the check");
+    let config = setup.config.clone();
+    let wc: WorldPretrainRun = config.vlm_pretrain.clone();
+    let root = setup.run.root().to_owned();
+
+    // The tokenizer and the VLM's config: made once, when the run starts.
+    let tokenizer_path = root.join(TOKENIZER_FILE);
+    let vlm_path = root.join(HF_CONFIG_FILE);
+    if setup.resume_from.is_none() {
+        let mut texts = corpus.texts();
+        texts.extend([grounding_question(""), grounding_answer(true).into(), grounding_answer(false).into()]);
+        train_tokenizer(&texts, &config.tokenizer, &tokenizer_path)?;
+        let tokenizer = Tokenizer::from_file(&tokenizer_path)?;
+        let vlm = fit_to_tokenizer(Qwen3VlConfig::load(&config.vlm.config)?, &tokenizer, &tokenizer_path)?;
+        write_atomic(&vlm_path, serde_json::to_string_pretty(&vlm.to_json())?.as_bytes())?;
+    }
+    let tokenizer = Tokenizer::from_file(&tokenizer_path)?;
+    let vlm = Qwen3VlConfig::load(&vlm_path)?;
+    let processor = image_processor(&vlm);
+    let cells = bev_len(dataset.manifest().grid.shape_zxy(), wc.bev_pool);
+
+    let inference = args.backend.device()?;
+    let device = inference.clone().autodiff();
+    device.seed(config.seed);
+    let mut model = WorldModel::new(&config.span_nav, &vlm, cells, &device).materialize();
+    let mut optimizer: ModuleOptimizer =
+        AdamWConfig::new().with_weight_decay(wc.optim.weight_decay as f32).init();
+    let mut start = 0;
+    if let Some(checkpoint) = &setup.resume_from {
+        let state = TrainState::load(checkpoint)?;
+        if state.seed != config.seed {
+            bail!("{}: seed {} differs from the config's {}", checkpoint.display(), state.seed, config.seed);
+        }
+        let path = checkpoint.join(MODEL_FILE);
+        model = model
+            .try_load_file(&path)
+            .with_context(|| format!("{}: cannot load the model", path.display()))?;
+        let path = checkpoint.join(OPTIMIZER_FILE);
+        optimizer = optimizer
+            .load(&path)
+            .with_context(|| format!("{}: cannot load the optimizer", path.display()))?;
+        start = state.step;
+    }
+    let no_occupancy = [];
+    let inputs = Inputs {
+        dataset: &dataset,
+        corpus: &corpus,
+        tokenizer: &tokenizer,
+        processor: &processor,
+        no_occupancy: &no_occupancy,
+    };
+    let val_inputs = Inputs { corpus: &val, ..inputs };
+
+    let total = wc.steps;
+    let end = args.max_steps.map_or(total, |m| m.min(total));
+    let schedule = wc.optim.schedule(total);
+    let head_scale = wc.head_lr / wc.optim.lr;
+    let mut metrics = setup.run.metrics(setup.resume_from.as_ref().map(|_| start))?;
+    let config_text = std::fs::read_to_string(setup.run.config_path())?;
+    let bar = step_bar(start, end);
+    bar.set_prefix("vlm-pretrain");
+    let mut window = Window::default();
+    let (mut first, mut last) = (None, BTreeMap::new());
+    let (mut train_seconds, mut total_rows) = (0.0, 0u64);
+    let l = &wc.loss;
+    for step in start..end {
+        let started = Instant::now();
+        let mut rng = batch_rng(config.seed, step, 0);
+        let frame_rows = rows.draw_frames(wc.batch_size, &mut rng);
+        let qa_rows = corpus.draw_qa(wc.qa_batch_size, &mut rng);
+        let pairs = rows.draw_grounding(wc.grounding_batch_size, &mut rng);
+        let batch = inputs.frames(&model.nav, &frame_rows, wc.bev_pool, &device)?;
+        let (depth, bev) = model.frame_losses(&batch)?;
+        let mut terms = vec![("depth", depth.clone())];
+        let mut total_loss = depth.mul_scalar(l.depth);
+        if let Some((bev, _)) = bev {
+            total_loss = total_loss + bev.clone().mul_scalar(l.bev);
+            terms.push(("bev", bev));
+        }
+        if !qa_rows.is_empty() {
+            let qa = qa_loss(&model.nav.qa_forward(&inputs.qa(&model.nav, &qa_rows, &device)?)?);
+            total_loss = total_loss + qa.clone().mul_scalar(l.qa);
+            terms.push(("qa", qa));
+        }
+        if !pairs.is_empty() {
+            let out = model.nav.qa_forward(&inputs.grounding(
+                &model.nav,
+                &pairs,
+                wc.grounding_frames,
+                &device,
+            )?)?;
+            let grounding = qa_loss(&out);
+            total_loss = total_loss + grounding.clone().mul_scalar(l.grounding);
+            terms.push(("grounding", grounding));
+        }
+        let mut host: Vec<(&'static str, f64)> =
+            vec![("loss", f64::from(total_loss.clone().into_scalar::<f32>()))];
+        host.extend(terms.iter().map(|(n, t)| (*n, f64::from(t.clone().into_scalar::<f32>()))));
+        if let Some((bad, v)) = host.iter().find(|(_, v)| !v.is_finite()) {
+            bail!(
+                "step {}: the loss term `{bad}` is {v}; stopping with nothing written for this step. Lower \
+                 `vlm_pretrain.optim.lr` / `vlm_pretrain.head_lr` or raise `vlm_pretrain.optim.grad_clip`.",
+                step + 1
+            );
+        }
+        window.add(&host);
+        window.rows += (frame_rows.len() + qa_rows.len() + pairs.len()) as u64;
+        let mut grads = GradientsParams::from_grads(total_loss.backward(), &model);
+        let grad_norm = clip_global_norm(&model, &mut grads, wc.optim.grad_clip);
+        let (backbone, heads) = split_off(&[&model.depth, &model.bev], grads);
+        let lr = schedule.lr(step);
+        model = optimizer.step(lr, model, backbone);
+        model = optimizer.step(lr * head_scale, model, heads);
+        let seconds = started.elapsed().as_secs_f64();
+        train_seconds += seconds;
+        window.seconds += seconds;
+        let done = step + 1;
+        if done % wc.log_every == 0 || done == end {
+            let means = window.means();
+            let rate = window.rows as f64 / window.seconds.max(1e-9);
+            total_rows += window.rows;
+            let mut record = serde_json::Map::new();
+            record.insert("kind".into(), json!("train"));
+            record.insert("step".into(), json!(done));
+            for (k, v) in &means {
+                record.insert(k.clone(), json!(v));
+            }
+            record.insert("lr".into(), json!(lr));
+            record.insert("grad_norm".into(), json!(grad_norm));
+            record.insert("samples_per_second".into(), json!(rate));
+            metrics.append(&record.into())?;
+            let shown: Vec<String> = means.iter().map(|(k, v)| format!("{k} {v:.4}")).collect();
+            bar.set_message(format!("{}  {rate:.1} samples/s", shown.join(" ")));
+            first.get_or_insert_with(|| means.clone());
+            last = means;
+            window = Window::default();
+        }
+        if done % wc.checkpoint_every == 0 || done == end {
+            let state = TrainState { step: done, epoch: 0, batch_in_epoch: done, seed: config.seed };
+            setup.run.checkpoints(wc.keep_checkpoints).save(done, |dir| {
+                model.clone().save_file(dir.join(MODEL_FILE))?;
+                optimizer.save(dir.join(OPTIMIZER_FILE))?;
+                state.save(dir)?;
+                std::fs::write(dir.join(CONFIG_FILE), &config_text)?;
+                Ok(())
+            })?;
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let trained = model.valid();
+    let partial = root.join(format!("{HF_WEIGHTS_FILE}.partial"));
+    save_weights(&trained.nav.vlm, &partial)?;
+    std::fs::rename(&partial, root.join(HF_WEIGHTS_FILE)).context("writing the pretrained VLM")?;
+    let v = validate(&trained, &val_inputs, &val_rows, &wc, config.seed, &inference)?;
+    let report = WorldReport {
+        backend: args.backend,
+        steps: end.max(start),
+        total_steps: total,
+        train_seconds,
+        samples_per_second: total_rows as f64 / train_seconds.max(1e-9),
+        first_losses: first.unwrap_or_default(),
+        last_losses: last,
+        val_depth: v.val_depth,
+        val_depth_constant: v.val_depth_constant,
+        val_bev: v.val_bev,
+        val_bev_constant: v.val_bev_constant,
+        val_bev_iou: v.val_bev_iou,
+        val_qa: v.val_qa,
+        val_grounding: v.val_grounding,
+        val_grounding_accuracy: v.val_grounding_accuracy,
+    };
+    let mut record = serde_json::to_value(&report)?;
+    record["kind"] = json!("val");
+    record["step"] = json!(report.steps);
+    metrics.append(&record)?;
+    setup.run.write_report(&report)?;
+    let series = crate::plot::train_series(
+        &root.join(crate::run_dir::METRICS_FILE),
+        &["loss", "depth", "bev", "qa", "grounding"],
+    )?;
+    crate::plot::loss_curves(&series, &root.join(crate::span::trainer::LOSS_PLOT))?;
+    Ok(report)
+}
+
+/// The mean squared error of the per-position mean of `rows` (equal lengths) against them.
+fn constant_mse(rows: &[Vec<f32>]) -> f64 {
+    let n = rows.len() as f64;
+    let len = rows.first().map_or(0, Vec::len);
+    let mut error = 0.0;
+    for i in 0..len {
+        let mean = rows.iter().map(|r| f64::from(r[i])).sum::<f64>() / n;
+        error += rows.iter().map(|r| (f64::from(r[i]) - mean).powi(2)).sum::<f64>();
+    }
+    error / (n * len.max(1) as f64)
+}
+
+/// The binary cross-entropy of each cell's occupied fraction over `rows` (0/1) against them.
+fn constant_bce(rows: &[Vec<f32>]) -> f64 {
+    let n = rows.len() as f64;
+    let len = rows.first().map_or(0, Vec::len);
+    let mut loss = 0.0;
+    for i in 0..len {
+        let p = rows.iter().map(|r| f64::from(r[i])).sum::<f64>() / n;
+        if p > 0.0 && p < 1.0 {
+            loss -= n * (p * p.ln() + (1.0 - p) * (1.0 - p).ln());
+        }
+    }
+    loss / (n * len.max(1) as f64)
+}
+
+/// Whether each row's answer tokens are all the argmax of their logits.
+fn exact_answers(out: &QaOutput, lengths: &[usize]) -> Result<Vec<bool>> {
+    let argmax: Vec<i64> = out
+        .logits
+        .clone()
+        .argmax(1)
+        .into_data()
+        .convert::<i64>()
+        .try_into_vec::<i64>()
+        .map_err(|e| anyhow::anyhow!("answer argmax: {e:?}"))?;
+    let mut k = 0;
+    Ok(lengths
+        .iter()
+        .map(|&n| {
+            let right = (k..k + n).all(|i| argmax[i] == i64::from(out.targets[i]));
+            k += n;
+            right
+        })
+        .collect())
+}
+
+fn host_vec(t: Tensor<2>) -> Result<Vec<f32>> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))
+}
+
+/// The validation figures of [`WorldReport`].
+struct Validation {
+    val_depth: f64,
+    val_depth_constant: f64,
+    val_bev: Option<f64>,
+    val_bev_constant: Option<f64>,
+    val_bev_iou: Option<f64>,
+    val_qa: Option<f64>,
+    val_grounding: Option<f64>,
+    val_grounding_accuracy: Option<f64>,
+}
+
+/// Validation on `val_rows` rows of each kind, drawn from a stream of its own (the same at the
+/// end of every run of a config).
+fn validate(
+    model: &WorldModel,
+    inputs: &Inputs,
+    rows: &WorldRows,
+    wc: &WorldPretrainRun,
+    seed: u64,
+    device: &Device,
+) -> Result<Validation> {
+    let mut rng = batch_rng(seed, u64::MAX, 0);
+    let host = |t: Tensor<1>| f64::from(t.into_scalar::<f32>());
+    let (mut depth, mut bev, mut batches, mut bev_batches) = (0.0, 0.0, 0usize, 0usize);
+    let (mut depth_targets, mut bev_targets) = (Vec::new(), Vec::new());
+    let (mut intersection, mut union) = (0u64, 0u64);
+    let mut done = 0;
+    while done < wc.val_rows {
+        let n = wc.batch_size.min(wc.val_rows - done);
+        let drawn = rows.draw_frames(n, &mut rng);
+        let batch = inputs.frames(&model.nav, &drawn, wc.bev_pool, device)?;
+        let (d, b) = model.frame_losses(&batch)?;
+        depth += host(d);
+        let values = host_vec(batch.depth.clone())?;
+        let per_row = values.len() / n;
+        depth_targets.extend(values.chunks_exact(per_row).map(<[f32]>::to_vec));
+        if let (Some((loss, logits)), Some((targets, _))) = (b, &batch.bev) {
+            bev += host(loss);
+            bev_batches += 1;
+            let cells = targets.dims()[1];
+            let (logits, targets) = (host_vec(logits)?, host_vec(targets.clone())?);
+            for (p, t) in logits.iter().zip(&targets) {
+                let (p, t) = (*p > 0.0, *t > 0.5);
+                intersection += u64::from(p && t);
+                union += u64::from(p || t);
+            }
+            bev_targets.extend(targets.chunks_exact(cells).map(<[f32]>::to_vec));
+        }
+        batches += 1;
+        done += n;
+    }
+    let qa = if wc.qa_batch_size > 0 && !inputs.corpus.qa.is_empty() {
+        let drawn = inputs.corpus.draw_qa(wc.val_rows.min(inputs.corpus.qa.len()).max(1), &mut rng);
+        let chunks: Vec<&[usize]> = drawn.chunks(wc.qa_batch_size).collect();
+        let mut total = 0.0;
+        for chunk in &chunks {
+            total += host(qa_loss(&model.nav.qa_forward(&inputs.qa(&model.nav, chunk, device)?)?));
+        }
+        Some(total / chunks.len() as f64)
+    } else {
+        None
+    };
+    let pairs = rows.draw_grounding(wc.val_rows, &mut rng);
+    let grounding = if wc.grounding_batch_size > 0 && !pairs.is_empty() {
+        let (mut total, mut right, mut chunks) = (0.0, 0usize, 0usize);
+        for chunk in pairs.chunks(wc.grounding_batch_size) {
+            let qa = inputs.grounding(&model.nav, chunk, wc.grounding_frames, device)?;
+            let lengths: Vec<usize> = qa.iter().map(|q| q.answer.len()).collect();
+            let out = model.nav.qa_forward(&qa)?;
+            total += host(qa_loss(&out));
+            right += exact_answers(&out, &lengths)?.into_iter().filter(|&r| r).count();
+            chunks += 1;
+        }
+        Some((total / chunks as f64, right as f64 / pairs.len() as f64))
+    } else {
+        None
+    };
+    let labelled = bev_batches > 0;
+    Ok(Validation {
+        val_depth: depth / batches.max(1) as f64,
+        val_depth_constant: constant_mse(&depth_targets),
+        val_bev: labelled.then(|| bev / bev_batches as f64),
+        val_bev_constant: labelled.then(|| constant_bce(&bev_targets)),
+        val_bev_iou: labelled.then(|| if union == 0 { 1.0 } else { intersection as f64 / union as f64 }),
+        val_qa: qa,
+        val_grounding: grounding.map(|g| g.0),
+        val_grounding_accuracy: grounding.map(|g| g.1),
+    })
+}

@@ -1,0 +1,213 @@
+//! `train vlm-pretrain` end to end on a micro dataset: the run-directory contract, an HF-layout
+//! VLM that equals the trained one and that stage 1 starts from, an exact resume, falling
+//! losses, and errors before any step.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use burn::prelude::*;
+use model::backend::BackendKind;
+use model::qwen3vl::{Qwen3VlConfig, load_model_dir};
+use serde_json::Value;
+use train::world::{WorldArgs, WorldModel, run};
+
+mod common;
+
+use common::serial;
+
+fn repo() -> PathBuf {
+    let package = std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR");
+    PathBuf::from(package).join("../..")
+}
+
+/// A dataset with a 4 × 30 × 20 grid, 16 × 16 frames, depth, QA and (two to one) VLN episodes.
+fn micro_dataset() -> PathBuf {
+    static DIR: std::sync::OnceLock<(tempfile::TempDir, PathBuf)> = std::sync::OnceLock::new();
+    common::micro_dataset(&DIR, |c| {
+        c.indoor_scenes = 4;
+        c.val_scenes = 2;
+        c.tasks.vln = 2.0;
+        c.test_scenes = 0;
+        c.episodes_per_scene = 3;
+        c.qa_per_episode = 1;
+        c.annotated_fraction = 0.7;
+    })
+}
+
+fn write_config(dir: &Path, dataset: &Path, steps: u64, extra: &str) -> PathBuf {
+    let path = dir.join("world.toml");
+    let text = format!(
+        "dataset = {dataset:?}\nseed = 3\n[vqvae.model]\nheight_slices = 4\ngrid = [30, 20]\nchannels = 8\n\
+         channel_mult = [1, 2]\nlatent_dim = 8\ncodes = 16\n[vlm]\nconfig = {:?}\n{extra}[tokenizer]\nvocab_size = 300\n\
+         [span_nav]\nwaypoints = 8\n[span_nav.history]\nframes = 2\n[span_nav.projector]\nwidth = 32\nheads = 2\n\
+         [span_nav.action_head]\nhidden = 64\n\
+         [vlm_pretrain]\nsteps = {steps}\nbatch_size = 4\nqa_batch_size = 1\ngrounding_batch_size = 2\n\
+         grounding_frames = 3\nbev_pool = 10\nlog_every = 1\ncheckpoint_every = 3\nkeep_checkpoints = 2\n\
+         val_rows = 4\nhead_lr = 3e-3\n[vlm_pretrain.optim]\nlr = 2e-3\nmin_lr = 1e-4\nwarmup_steps = 2\n\
+         grad_clip = 10.0\n\
+         [stage1]\nsteps = 1\nbatch_size = 2\nqa_batch_size = 1\nlog_every = 1\ncheckpoint_every = 1\n\
+         val_rows = 2\ned_init = false\n",
+        repo().join("configs/vlm/tiny.json"),
+    );
+    fs::write(&path, text).unwrap();
+    path
+}
+
+fn args(config: Option<PathBuf>, out: &Path, max_steps: Option<u64>, resume: bool) -> WorldArgs {
+    WorldArgs { config, out: out.to_owned(), backend: BackendKind::Flex, max_steps, resume }
+}
+
+fn train_records(out: &Path) -> Vec<Value> {
+    fs::read_to_string(out.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .filter(|r| r["kind"] == "train")
+        .collect()
+}
+
+#[test]
+fn pretraining_writes_the_trained_vlm_in_hf_layout_and_stage1_starts_from_it() {
+    let _guard = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let config = write_config(tmp.path(), &micro_dataset(), 30, "");
+    let out = tmp.path().join("vlm");
+    let report = run(&args(Some(config), &out, None, false)).unwrap();
+    for file in
+        ["config.toml", "metrics.jsonl", "report.json", "config.json", "model.safetensors", "tokenizer.json"]
+    {
+        assert!(out.join(file).is_file(), "{file}");
+    }
+    assert_eq!(report.steps, 30);
+    for (name, value) in [
+        ("val_bev", report.val_bev),
+        ("val_bev_constant", report.val_bev_constant),
+        ("val_bev_iou", report.val_bev_iou),
+        ("val_qa", report.val_qa),
+        ("val_grounding", report.val_grounding),
+        ("val_grounding_accuracy", report.val_grounding_accuracy),
+    ] {
+        assert!(value.is_some_and(f64::is_finite), "{name}: {value:?}");
+    }
+    assert!(report.val_depth.is_finite() && report.val_depth_constant > 0.0, "{report:?}");
+
+    // Every term is logged and falls from the random start (the heads first learn the world's
+    // mean depth and how empty it is; the answers their words).
+    let records = train_records(&out);
+    assert_eq!(records.len(), 30);
+    for term in ["loss", "depth", "bev", "qa", "grounding"] {
+        // A step's batch may hold no row with an occupancy label: its record has no `bev`.
+        let mean = |rs: &[Value]| {
+            let values: Vec<f64> = rs.iter().filter_map(|r| r[term].as_f64()).collect();
+            assert!(!values.is_empty(), "{term} is logged");
+            values.iter().sum::<f64>() / values.len() as f64
+        };
+        let (first, last) = (mean(&records[..5]), mean(&records[25..]));
+        assert!(last < 0.8 * first, "{term}: {first} → {last}");
+    }
+
+    // The HF directory holds the trained VLM: it loads on its own and computes what the final
+    // checkpoint's VLM computes.
+    let device = Device::flex();
+    let vlm = Qwen3VlConfig::load(&out.join("config.json")).unwrap();
+    let loaded = load_model_dir(&out, &device).unwrap();
+    let mut cells = 0;
+    for entry in fs::read_dir(out.join("checkpoints")).unwrap() {
+        let dir = entry.unwrap().path();
+        if dir.file_name().unwrap().to_str().unwrap().ends_with("30") {
+            let train_config: train::config::TrainConfig =
+                data::config::load_toml(&dir.join("config.toml")).unwrap();
+            cells = 3 * 2;
+            let model = WorldModel::new(&train_config.span_nav, &vlm, cells, &device)
+                .try_load_file(dir.join("model.bpk"))
+                .unwrap();
+            let ids = Tensor::<2, Int>::from_data(TensorData::new(vec![7i64, 20, 41, 9], [1, 4]), &device);
+            let a = model.nav.vlm.model.language_model.embed(ids.clone()).into_data();
+            let b = loaded.model.language_model.embed(ids).into_data();
+            a.assert_approx_eq::<f32>(&b, burn::tensor::Tolerance::absolute(0.0));
+        }
+    }
+    assert_eq!(cells, 6, "the step-30 checkpoint is kept");
+
+    // Stage 1 starts from it: its tokenizer and config are the pretrained run's.
+    let stage_config = write_config(tmp.path(), &micro_dataset(), 30, &format!("weights = {out:?}\n"));
+    let s1 = tmp.path().join("s1");
+    train::span::run(&train::span::StageArgs {
+        stage: train::span::StageKind::One,
+        config: Some(stage_config),
+        from: None,
+        out: s1.clone(),
+        backend: BackendKind::Flex,
+        max_steps: None,
+        resume: false,
+    })
+    .unwrap();
+    assert_eq!(fs::read(s1.join("tokenizer.json")).unwrap(), fs::read(out.join("tokenizer.json")).unwrap());
+    assert_eq!(fs::read(s1.join("vlm.json")).unwrap(), fs::read(out.join("config.json")).unwrap());
+}
+
+#[test]
+fn a_resumed_run_equals_the_uninterrupted_one() {
+    let _guard = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let config = write_config(tmp.path(), &micro_dataset(), 6, "");
+    let whole = tmp.path().join("whole");
+    run(&args(Some(config.clone()), &whole, None, false)).unwrap();
+    let split = tmp.path().join("split");
+    run(&args(Some(config), &split, Some(3), false)).unwrap();
+    run(&args(None, &split, None, true)).unwrap();
+    let strip = |rs: Vec<Value>| -> Vec<Value> {
+        rs.into_iter()
+            .map(|mut r| {
+                r.as_object_mut().unwrap().remove("samples_per_second");
+                r
+            })
+            .collect()
+    };
+    assert_eq!(strip(train_records(&split)), strip(train_records(&whole)));
+    assert_eq!(
+        fs::read(split.join("model.safetensors")).unwrap(),
+        fs::read(whole.join("model.safetensors")).unwrap()
+    );
+}
+
+#[test]
+fn bad_input_is_refused_before_any_step() {
+    let _guard = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    // A zero count names its key.
+    let config = write_config(tmp.path(), &micro_dataset(), 0, "");
+    let e = format!("{:#}", run(&args(Some(config), &tmp.path().join("b"), None, false)).unwrap_err());
+    assert!(e.contains("vlm_pretrain.steps"), "{e}");
+    // A dataset without depth (format v1, or steps written without it) is refused, naming a step.
+    let copy = tmp.path().join("nodepth");
+    copy_dir(&micro_dataset(), &copy);
+    let episodes = fs::read_to_string(copy.join("episodes.jsonl")).unwrap();
+    let stripped: Vec<String> = episodes
+        .lines()
+        .map(|line| {
+            let mut v: Value = serde_json::from_str(line).unwrap();
+            for step in v["steps"].as_array_mut().unwrap() {
+                step.as_object_mut().unwrap().remove("depth");
+            }
+            v.to_string()
+        })
+        .collect();
+    fs::write(copy.join("episodes.jsonl"), stripped.join("\n") + "\n").unwrap();
+    let config = write_config(tmp.path(), &copy, 2, "");
+    let e = format!("{:#}", run(&args(Some(config), &tmp.path().join("c"), None, false)).unwrap_err());
+    assert!(e.contains("no depth") && e.contains("step 0"), "{e}");
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    fs::create_dir_all(to).unwrap();
+    for entry in fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
