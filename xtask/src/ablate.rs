@@ -25,7 +25,8 @@ use anyhow::{Context, Result, bail};
 use serde_json::{Value, json};
 use toml::Table;
 
-use crate::{build_release, read_json, run_binary};
+use crate::walk::{run, train_stage};
+use crate::{build_release, read_json};
 
 /// A variant: its name and its changes to the tiny config, as (table path, key, value).
 struct Variant {
@@ -102,59 +103,6 @@ impl Default for AblateArgs {
 
 fn dir_name(name: &str) -> String {
     name.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '-' }).collect()
-}
-
-fn run(root: &Path, step: &str, args: &[&str]) -> Result<()> {
-    println!("== {step}");
-    let status = run_binary(root, args)?;
-    if !status.success() {
-        bail!("{step} failed ({status})");
-    }
-    Ok(())
-}
-
-/// What a stage's run directory asks for.
-#[derive(Debug, PartialEq, Eq)]
-enum StageState {
-    /// Finished (`report.json`).
-    Done,
-    /// Stopped after a checkpoint: `--resume` continues it exactly.
-    Resume,
-    /// Absent, or stopped before its first checkpoint (removed and started again).
-    Fresh,
-}
-
-fn stage_state(out: &Path) -> StageState {
-    // A complete checkpoint is `checkpoints/step-<digits>` (`train::checkpoint`); staging
-    // directories of interrupted saves carry a suffix.
-    let complete = |name: &str| {
-        name.strip_prefix("step-").is_some_and(|d| !d.is_empty() && d.bytes().all(|b| b.is_ascii_digit()))
-    };
-    let has_checkpoint = std::fs::read_dir(out.join("checkpoints"))
-        .is_ok_and(|entries| entries.flatten().any(|e| complete(&e.file_name().to_string_lossy())));
-    match (out.join("report.json").exists(), has_checkpoint) {
-        (true, _) => StageState::Done,
-        (false, true) => StageState::Resume,
-        (false, false) => StageState::Fresh,
-    }
-}
-
-/// Runs the training command `args` into `out` unless it finished there, resuming a run that was
-/// stopped (a killed `ablate`) from its last checkpoint.
-fn train_stage(root: &Path, step: &str, args: &[&str], out: &str) -> Result<()> {
-    let dir = Path::new(out);
-    match stage_state(dir) {
-        StageState::Done => Ok(()),
-        StageState::Resume => {
-            run(root, &format!("{step} (resumed)"), &[args, &["--resume", "--out", out]].concat())
-        }
-        StageState::Fresh => {
-            if dir.exists() {
-                std::fs::remove_dir_all(dir).with_context(|| format!("{out}: cannot remove"))?;
-            }
-            run(root, step, &[args, &["--out", out]].concat())
-        }
-    }
 }
 
 /// The tiny config with `variant`'s changes, `seed` and the step counts.
@@ -258,7 +206,11 @@ pub fn ablate(root: &Path, args: &AblateArgs) -> Result<()> {
         .parse()
         .with_context(|| format!("{}: not TOML", base_path.display()))?;
     let (dataset, vqvae) = base_inputs(&base, &args.config)?;
-    for (needed, step) in [(dataset, "data generate"), (vqvae, "train vqvae")] {
+    let vlm = base.get("vlm").and_then(|v| v.get("weights")).and_then(toml::Value::as_str);
+    for (needed, step) in [(dataset, "data generate"), (vqvae, "train vqvae")]
+        .into_iter()
+        .chain(vlm.map(|v| (v, "train vlm-pretrain")))
+    {
         if !root.join(needed).exists() {
             bail!(
                 "{needed} (from {}) is missing: run its {step} first (`cargo xtask demo` for the tiny config)",
@@ -420,21 +372,6 @@ mod tests {
         );
         assert_eq!(row.json()["sr"]["mean"], 0.75);
         assert_eq!(row.json()["spl"], Value::Null);
-    }
-
-    #[test]
-    fn a_stopped_stage_resumes_after_a_checkpoint_and_restarts_before_one() {
-        let tmp = std::env::temp_dir().join(format!("ablate-stage-state-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&tmp);
-        assert_eq!(stage_state(&tmp), StageState::Fresh);
-        std::fs::create_dir_all(tmp.join("checkpoints/step-00000050.partial")).unwrap();
-        std::fs::write(tmp.join("config.toml"), "").unwrap();
-        assert_eq!(stage_state(&tmp), StageState::Fresh, "an unfinished save is no checkpoint");
-        std::fs::create_dir_all(tmp.join("checkpoints/step-00000050")).unwrap();
-        assert_eq!(stage_state(&tmp), StageState::Resume);
-        std::fs::write(tmp.join("report.json"), "{}").unwrap();
-        assert_eq!(stage_state(&tmp), StageState::Done);
-        std::fs::remove_dir_all(&tmp).unwrap();
     }
 
     #[test]

@@ -3,18 +3,17 @@
 //! * `cargo xtask bench [-- CRITERION ARGS]`: runs every criterion benchmark of the workspace in
 //!   release mode, then prints one table of medians and throughputs read from criterion's
 //!   result files, so benchmark figures can be quoted from one run.
-//! * `cargo xtask demo`: the whole walk on the embedded default, in release mode: `data generate`
-//!   → `train vqvae` → `train stage1` → `train stage2` → `train export` → `eval closed-loop`
-//!   (the exported SPAN-Nav, then the privileged A*+VO planner, the fair go-straight lower bound
-//!   and the go-straight oracle that is told VLN's goal, on the same held-out episodes), each into its usual directory (`data/tiny`, `runs/vqvae`,
-//!   `runs/stage1`, `runs/stage2`, `bundle`, `runs/eval-*`), then one summary read from the
-//!   runs' `report.json`. A step whose output already exists is skipped; `--fresh` removes them
-//!   first.
+//! * `cargo xtask demo`: the whole walk on the embedded default (`walk`), in release mode, each
+//!   step into its usual directory (`data/tiny`, `runs/vqvae`, `runs/vlm`, `runs/stage1`,
+//!   `runs/stage2`, `bundle`, `runs/eval-*`), then one summary; resumable, `--fresh` starts over.
+//! * `cargo xtask recipe [--config configs/small.toml --eval-config configs/eval/small.toml]`: the
+//!   same walk on a larger world, into `runs/<config's name>/`.
 //! * `cargo xtask ablate [--config C --eval-config E --out DIR] [--seeds K] [--stage1-steps N]
 //!   [--stage2-steps N] [--only NAME,...]`: the paper's ablation variants on a config (see
 //!   `ablate`), by default the tiny one after the demo.
 
 mod ablate;
+mod walk;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -42,6 +41,21 @@ enum Task {
     /// evaluate in the closed loop.
     Demo {
         /// Remove the demo's outputs first instead of reusing them.
+        #[arg(long)]
+        fresh: bool,
+    },
+    /// The whole recipe on a larger world, resumable: data, VQ-VAE, world pretraining, both
+    /// stages, export, closed loop (SPAN-Nav and the baselines) and open loop; wall time by step
+    /// in `<runs>/timings.json`.
+    Recipe {
+        #[arg(long, default_value = "configs/small.toml")]
+        config: String,
+        #[arg(long, default_value = "configs/eval/small.toml")]
+        eval_config: String,
+        /// Where the stages and evaluations go (default `runs/<config's name>`).
+        #[arg(long)]
+        runs: Option<String>,
+        /// Remove the recipe's outputs first instead of reusing them.
         #[arg(long)]
         fresh: bool,
     },
@@ -81,7 +95,20 @@ fn repo_root() -> Result<PathBuf> {
 fn main() -> Result<()> {
     match Cli::parse().command {
         Task::Bench { args } => bench(&args),
-        Task::Demo { fresh } => demo(fresh),
+        Task::Demo { fresh } => walk::Walk {
+            train_config: "configs/tiny.toml".into(),
+            eval_config: "configs/eval/tiny.toml".into(),
+            runs: "runs".into(),
+            bundle: "bundle".into(),
+            fresh,
+        }
+        .run(&repo_root()?),
+        Task::Recipe { config, eval_config, runs, fresh } => {
+            let stem = Path::new(&config).file_stem().and_then(|s| s.to_str()).unwrap_or("recipe").to_owned();
+            let runs = runs.unwrap_or_else(|| format!("runs/{stem}"));
+            let bundle = format!("{runs}/bundle");
+            walk::Walk { train_config: config, eval_config, runs, bundle, fresh }.run(&repo_root()?)
+        }
         Task::Ablate { config, eval_config, out, seeds, stage1_steps, stage2_steps, only } => {
             let root = repo_root()?;
             let args =
@@ -89,184 +116,6 @@ fn main() -> Result<()> {
             ablate::ablate(&root, &args)
         }
     }
-}
-
-/// One step of the demo: what it writes and the command that writes it.
-struct DemoStep {
-    name: &'static str,
-    output: &'static str,
-    args: &'static [&'static str],
-}
-
-const DEMO: [DemoStep; 10] = [
-    DemoStep {
-        name: "data generate",
-        output: "data/tiny",
-        args: &["data", "generate", "--config", "configs/data/tiny.toml", "--out", "data/tiny"],
-    },
-    DemoStep {
-        name: "train vqvae",
-        output: "runs/vqvae",
-        args: &["train", "vqvae", "--config", "configs/tiny.toml", "--out", "runs/vqvae"],
-    },
-    DemoStep {
-        name: "train stage1",
-        output: "runs/stage1",
-        args: &["train", "stage1", "--config", "configs/tiny.toml", "--out", "runs/stage1"],
-    },
-    DemoStep {
-        name: "train stage2",
-        output: "runs/stage2",
-        args: &[
-            "train",
-            "stage2",
-            "--config",
-            "configs/tiny.toml",
-            "--from",
-            "runs/stage1",
-            "--out",
-            "runs/stage2",
-        ],
-    },
-    DemoStep {
-        name: "train export",
-        output: "bundle",
-        args: &["train", "export", "--from", "runs/stage2", "--out", "bundle"],
-    },
-    DemoStep {
-        name: "eval span-nav",
-        output: "runs/eval-span-nav",
-        args: &[
-            "eval",
-            "closed-loop",
-            "--bundle",
-            "bundle",
-            "--split",
-            "test",
-            "--out",
-            "runs/eval-span-nav",
-        ],
-    },
-    DemoStep {
-        name: "eval open loop",
-        output: "runs/eval-open-loop",
-        args: &[
-            "eval",
-            "open-loop",
-            "--bundle",
-            "bundle",
-            "--dataset",
-            "data/tiny",
-            "--split",
-            "val",
-            "--out",
-            "runs/eval-open-loop/report.json",
-        ],
-    },
-    DemoStep {
-        name: "eval privileged",
-        output: "runs/eval-privileged",
-        args: &["eval", "closed-loop", "--policy", "privileged", "--out", "runs/eval-privileged"],
-    },
-    DemoStep {
-        name: "eval straight",
-        output: "runs/eval-straight",
-        args: &["eval", "closed-loop", "--policy", "straight", "--out", "runs/eval-straight"],
-    },
-    DemoStep {
-        name: "eval oracle",
-        output: "runs/eval-straight-oracle",
-        args: &["eval", "closed-loop", "--policy", "straight-oracle", "--out", "runs/eval-straight-oracle"],
-    },
-];
-
-/// The closed-loop runs of the demo, as the summary lists them.
-const EVAL_RUNS: [(&str, &str); 4] = [
-    ("SPAN-Nav (tiny)", "runs/eval-span-nav"),
-    ("privileged A*+VO", "runs/eval-privileged"),
-    ("go straight", "runs/eval-straight"),
-    ("oracle straight", "runs/eval-straight-oracle"),
-];
-
-fn demo(fresh: bool) -> Result<()> {
-    let root = repo_root()?;
-    build_release(&root, &["data", "train", "eval"])?;
-    let mut timings = Vec::new();
-    for step in &DEMO {
-        let output = root.join(step.output);
-        if fresh && output.exists() {
-            std::fs::remove_dir_all(&output)
-                .with_context(|| format!("{}: cannot remove", output.display()))?;
-        }
-        if output.exists() {
-            println!("== {}: {} exists, skipped (--fresh reruns it)", step.name, step.output);
-            timings.push((step.name, None));
-            continue;
-        }
-        println!("== {}", step.name);
-        let started = std::time::Instant::now();
-        let status = run_binary(&root, step.args)?;
-        if !status.success() {
-            bail!("{} failed ({status})", step.name);
-        }
-        timings.push((step.name, Some(started.elapsed().as_secs_f64())));
-    }
-    println!("\n== summary");
-    for (name, seconds) in &timings {
-        match seconds {
-            Some(s) => println!("{name:<14} {s:>8.1} s"),
-            None => println!("{name:<14}  (reused)"),
-        }
-    }
-    let report = |dir: &str| read_json(&root.join(dir).join("report.json"));
-    let vq = report("runs/vqvae")?;
-    println!("vqvae:  val IoU {:.4} continuous, {:.4} quantized", vq["val_iou"], vq["val_iou_quantized"]);
-    for dir in ["runs/stage1", "runs/stage2"] {
-        let r = report(dir)?;
-        let terms: Vec<String> = r["last_losses"]
-            .as_object()
-            .map(|m| {
-                m.iter()
-                    .map(|(k, v)| {
-                        format!(
-                            "{k} {:.3} (from {:.3})",
-                            v.as_f64().unwrap_or(f64::NAN),
-                            r["first_losses"][k].as_f64().unwrap_or(f64::NAN)
-                        )
-                    })
-                    .collect()
-            })
-            .unwrap_or_default();
-        println!(
-            "{dir}: {}; val act {:.4}, occupancy IoU {}",
-            terms.join(", "),
-            r["val_act"].as_f64().unwrap_or(f64::NAN),
-            r["val_iou"].as_f64().map_or("-".to_owned(), |iou| format!("{iou:.4}"))
-        );
-    }
-    println!("bundle: {}", root.join("bundle").display());
-    let open = &report("runs/eval-open-loop")?["all"];
-    println!(
-        "\nopen loop on the validation split: L_act {:.4} over {} steps (the mean trajectory, which ignores the inputs: {:.4})",
-        open["l_act"].as_f64().unwrap_or(f64::NAN),
-        open["steps"].as_u64().unwrap_or(0),
-        open["l_act_mean_trajectory"].as_f64().unwrap_or(f64::NAN)
-    );
-    println!(
-        "\nclosed loop on the test split (held-out scenes; go straight is told what the model is told, \
-         the oracle VLN's goal too):"
-    );
-    let columns = ["sr", "spl", "ne", "os", "ndtw", "cost", "occupancy_iou"];
-    println!("{:<18} {:>8} {}", "policy", "episodes", columns.map(|c| format!("{c:>7}")).join(" "));
-    for (name, dir) in EVAL_RUNS {
-        let all = &report(dir)?["all"];
-        let cells: Vec<String> = columns
-            .iter()
-            .map(|c| all[*c].as_f64().map_or(format!("{:>7}", "-"), |v| format!("{v:>7.3}")))
-            .collect();
-        println!("{name:<18} {:>8} {}", all["episodes"].as_u64().unwrap_or(0), cells.join(" "));
-    }
-    Ok(())
 }
 
 /// Builds the workspace binaries `packages` (each package's binary has its name) in release
