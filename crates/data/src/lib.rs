@@ -8,6 +8,7 @@ pub mod camera;
 pub mod config;
 pub mod dataset;
 pub mod draw;
+pub mod durable;
 pub mod generate;
 pub mod grid;
 pub mod occupancy;

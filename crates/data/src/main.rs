@@ -146,11 +146,8 @@ fn dead_reckon(input: &Path, out: &Path, config: Option<&Path>) -> Result<()> {
         "stationary": r.stationary,
         "hard_iron": r.hard_iron,
     });
-    // Written beside the target and renamed, so a failed run leaves no half file.
-    let partial = out.with_extension("json.partial");
-    std::fs::write(&partial, serde_json::to_string(&json)?)
-        .with_context(|| format!("writing {}", partial.display()))?;
-    std::fs::rename(&partial, out).with_context(|| format!("writing {}", out.display()))?;
+    // Durably: a failed run leaves no half file.
+    data::durable::write_file(out, serde_json::to_string(&json)?.as_bytes()).context("cannot write")?;
     let last = r.smoothed.last().expect("a log has samples");
     println!("{}: {} poses, ends at ({:.2}, {:.2}) m", out.display(), r.smoothed.len(), last.x, last.y);
     Ok(())

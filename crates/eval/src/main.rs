@@ -153,11 +153,9 @@ fn main() -> ExitCode {
     }
 }
 
+/// Writes `json` to `out` durably (`data::durable`).
 fn write_json(out: &Path, json: &serde_json::Value) -> Result<()> {
-    let tmp = out.with_extension("json.partial");
-    std::fs::write(&tmp, serde_json::to_string_pretty(json)?)
-        .with_context(|| format!("{}: cannot write", tmp.display()))?;
-    std::fs::rename(&tmp, out).with_context(|| format!("{}: cannot write", out.display()))
+    data::durable::write_file(out, serde_json::to_string_pretty(json)?.as_bytes()).context("cannot write")
 }
 
 fn run(cli: Cli) -> Result<()> {

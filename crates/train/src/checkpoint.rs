@@ -13,6 +13,8 @@ use serde::{Deserialize, Serialize};
 
 const PREFIX: &str = "step-";
 const STAGING_SUFFIX: &str = ".partial";
+/// Where `data::durable::replace_dir` keeps a checkpoint while its re-save moves into place.
+const OLD_SUFFIX: &str = ".old";
 
 /// Where a run stands: enough to continue it exactly.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -75,11 +77,8 @@ impl Checkpoints {
             let _ = fs::remove_dir_all(&staging);
             return Err(e.context(format!("writing checkpoint {}", target.display())));
         }
-        if target.exists() {
-            fs::remove_dir_all(&target).with_context(|| format!("{}: cannot replace", target.display()))?;
-        }
-        fs::rename(&staging, &target)
-            .with_context(|| format!("{}: cannot move into place", target.display()))?;
+        // Flushed, then swapped in with the old copy kept aside until the new one is in place.
+        data::durable::replace_dir(&staging, &target).context("cannot move the checkpoint into place")?;
         let all = self.list()?;
         for (_, old) in &all[..all.len().saturating_sub(self.keep)] {
             fs::remove_dir_all(old).with_context(|| format!("{}: cannot remove", old.display()))?;
@@ -101,6 +100,12 @@ impl Checkpoints {
             let Some(step) = name.to_str().and_then(|n| n.strip_prefix(PREFIX)) else { continue };
             if let Ok(step) = step.parse::<u64>() {
                 found.push((step, entry.path()));
+            } else if let Some(old) = step.strip_suffix(OLD_SUFFIX).and_then(|s| s.parse::<u64>().ok()) {
+                // A re-save of `old` stopped between its two renames: the old copy, whole, until
+                // the new one is in place.
+                if !self.path_of(old).exists() {
+                    found.push((old, entry.path()));
+                }
             }
         }
         found.sort();
@@ -173,6 +178,27 @@ mod tests {
         ck.save(7, write_marker(7)).unwrap();
         assert_eq!(ck.latest().unwrap().unwrap().0, 7);
         assert!(!tmp.path().join("step-00000007.partial").exists());
+    }
+
+    #[test]
+    fn a_re_save_stopped_between_its_renames_keeps_the_old_copy() {
+        let tmp = tempfile::tempdir().unwrap();
+        let ck = Checkpoints::new(tmp.path(), 3);
+        ck.save(4, write_marker(4)).unwrap();
+        // The state a kill between `replace_dir`'s two renames leaves: the old copy aside, the
+        // new one still staged.
+        fs::rename(tmp.path().join("step-00000004"), tmp.path().join("step-00000004.old")).unwrap();
+        fs::create_dir(tmp.path().join("step-00000004.partial")).unwrap();
+        let (step, path) = ck.latest().unwrap().unwrap();
+        assert_eq!((step, path.file_name().unwrap().to_str().unwrap()), (4, "step-00000004.old"));
+        assert_eq!(fs::read_to_string(path.join("marker")).unwrap(), "4");
+        // Saving the step again puts it in place and clears both.
+        ck.save(4, write_marker(4)).unwrap();
+        let names: Vec<String> = fs::read_dir(tmp.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        assert_eq!(names, ["step-00000004"]);
     }
 
     #[test]

@@ -59,10 +59,10 @@ pub fn loss_curves(series: &[Series], path: &Path) -> Result<()> {
             img.put_pixel(x as u32, y as u32, color);
         }
     }
-    let name = path.file_name().and_then(|n| n.to_str()).context("plot path without a file name")?;
-    let tmp = path.with_file_name(format!(".{name}.tmp.png"));
-    img.save(&tmp).with_context(|| format!("{}: cannot write", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))
+    data::durable::write_with(path, |tmp| {
+        img.save_with_format(tmp, image::ImageFormat::Png).map_err(std::io::Error::other)
+    })
+    .context("cannot write the plot")
 }
 
 /// The `kind = "train"` records of `metrics.jsonl` as one series per term in `terms`.

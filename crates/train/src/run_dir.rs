@@ -126,12 +126,9 @@ impl MetricsLog {
     }
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
+/// Writes `bytes` to `path` durably (`data::durable`: whole or not at all, on disk on return).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let name = path.file_name().and_then(|n| n.to_str()).context("path without a file name")?;
-    let tmp = path.with_file_name(format!(".{name}.tmp"));
-    fs::write(&tmp, bytes).with_context(|| format!("{}: cannot write", tmp.display()))?;
-    fs::rename(&tmp, path).with_context(|| format!("{}: cannot move into place", path.display()))
+    data::durable::write_file(path, bytes).context("cannot write")
 }
 
 #[cfg(test)]

@@ -63,12 +63,9 @@ const PICTURES: &str = "pictures";
 const SPEC: &str = "run.json";
 pub const EPISODES_FILE: &str = "episodes.jsonl";
 
-/// Writes `text` to `path` through a temporary file and a rename.
+/// Writes `bytes` to `path` durably (`data::durable`).
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let name = path.file_name().and_then(|n| n.to_str()).context("a file name")?;
-    let tmp = path.with_file_name(format!(".{name}.partial"));
-    std::fs::write(&tmp, bytes).with_context(|| format!("{}: cannot write", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))
+    data::durable::write_file(path, bytes).context("cannot write")
 }
 
 /// Prepares `out` for `spec`: creates it, or checks that an existing run evaluates the same.

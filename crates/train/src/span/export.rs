@@ -17,7 +17,8 @@ use crate::run_dir::CONFIG_FILE;
 /// Writes the bundle of run `from` to `out` (a new directory; written to `out.partial` and
 /// renamed, so a failed export leaves nothing behind).
 pub fn export(from: &Path, out: &Path) -> Result<()> {
-    for file in [CONFIG_FILE, MODEL_FILE, TOKENIZER_FILE, VLM_CONFIG_FILE] {
+    // `report.json` is written last: without it the run did not finish.
+    for file in [CONFIG_FILE, MODEL_FILE, TOKENIZER_FILE, VLM_CONFIG_FILE, crate::run_dir::REPORT_FILE] {
         if !from.join(file).is_file() {
             bail!("{}: no {file}; is it a finished `train stage1` or `train stage2` run?", from.display());
         }

@@ -153,7 +153,8 @@ fn stage1_run(args: &StageArgs) -> Result<Option<PathBuf>> {
         return Ok(None);
     }
     let from = args.from.clone().context("stage 2 needs --from, a stage-1 run directory")?;
-    for file in [MODEL_FILE, TOKENIZER_FILE, VLM_CONFIG_FILE] {
+    // `report.json` is written last: without it the run did not finish.
+    for file in [MODEL_FILE, TOKENIZER_FILE, VLM_CONFIG_FILE, crate::run_dir::REPORT_FILE] {
         if !from.join(file).is_file() {
             bail!("{}: no {file}; is it a finished `train stage1` run?", from.display());
         }
@@ -421,7 +422,10 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
     }
     bar.finish_and_clear();
     let trained = model.valid();
-    trained.clone().save_file(setup.run.root().join(MODEL_FILE)).context("writing the final model")?;
+    data::durable::write_with(&setup.run.root().join(MODEL_FILE), |tmp| {
+        trained.clone().save_file(tmp).map_err(|e| std::io::Error::other(e.to_string()))
+    })
+    .context("writing the final model")?;
     let val_inputs = Inputs { corpus: &val, ..inputs };
     let evaluation = validate(&trained, &val_inputs, &config, &sc, &inference)?;
     let report = StageReport {

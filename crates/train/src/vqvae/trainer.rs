@@ -340,11 +340,13 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
         }
     };
     let weights = run.root().join(WEIGHTS_FILE);
-    pretrainer
-        .model
-        .valid()
-        .save_into(&mut SafetensorsStore::from_file(&weights).overwrite(true))
-        .with_context(|| format!("{}: cannot write", weights.display()))?;
+    let trained = pretrainer.model.valid();
+    data::durable::write_with(&weights, |tmp| {
+        trained
+            .save_into(&mut SafetensorsStore::from_file(tmp).overwrite(true))
+            .map_err(|e| std::io::Error::other(e.to_string()))
+    })
+    .context("cannot write the final weights")?;
     let losses = evaluation.mean_losses();
     let executed = (steps - start) as usize * vq.batch_size;
     let report = VqVaeReport {

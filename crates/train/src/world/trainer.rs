@@ -326,9 +326,10 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
     }
     bar.finish_and_clear();
     let trained = model.valid();
-    let partial = root.join(format!("{HF_WEIGHTS_FILE}.partial"));
-    save_weights(&trained.nav.vlm, &partial)?;
-    std::fs::rename(&partial, root.join(HF_WEIGHTS_FILE)).context("writing the pretrained VLM")?;
+    data::durable::write_with(&root.join(HF_WEIGHTS_FILE), |tmp| {
+        save_weights(&trained.nav.vlm, tmp).map_err(|e| std::io::Error::other(e.to_string()))
+    })
+    .context("writing the pretrained VLM")?;
     let v = validate(&trained, &val_inputs, &val_rows, &wc, config.seed, &inference)?;
     let report = WorldReport {
         backend: args.backend,
