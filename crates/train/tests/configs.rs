@@ -53,6 +53,13 @@ fn the_small_config_is_the_tiny_model_with_longer_schedules_and_larger_batches()
     small.dataset = tiny.dataset.clone();
     small.vqvae.steps = tiny.vqvae.steps;
     small.stage1.vqvae_from = tiny.stage1.vqvae_from.clone();
+    assert_eq!(small.vlm.weights.as_deref(), Some(Path::new("runs/small/vlm")));
+    assert_eq!(tiny.vlm.weights.as_deref(), Some(Path::new("runs/vlm")));
+    small.vlm.weights = tiny.vlm.weights.clone();
+    let (w, t) = (&mut small.vlm_pretrain, &tiny.vlm_pretrain);
+    assert!(w.steps > t.steps);
+    (w.steps, w.batch_size, w.qa_batch_size, w.grounding_batch_size, w.checkpoint_every) =
+        (t.steps, t.batch_size, t.qa_batch_size, t.grounding_batch_size, t.checkpoint_every);
     for (small, tiny) in [(&mut small.stage1, &tiny.stage1), (&mut small.stage2, &tiny.stage2)] {
         small.steps = tiny.steps;
         small.batch_size = tiny.batch_size;
