@@ -20,6 +20,13 @@ use crate::checkpoint::Checkpoints;
 pub const CONFIG_FILE: &str = "config.toml";
 pub const METRICS_FILE: &str = "metrics.jsonl";
 pub const REPORT_FILE: &str = "report.json";
+/// A SPAN-Nav stage's or world pretraining's weights (burn's format), in a checkpoint and, for the
+/// stages, the final weights in the run directory.
+pub const MODEL_FILE: &str = "model.bpk";
+/// The optimizer's state in a checkpoint.
+pub const OPTIMIZER_FILE: &str = "optimizer.bpk";
+/// The loss curves of a run (`train::plot`).
+pub const LOSS_PLOT: &str = "loss.png";
 pub const CHECKPOINTS_DIR: &str = "checkpoints";
 
 /// A run's output directory.

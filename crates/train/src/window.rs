@@ -1,6 +1,17 @@
-//! Running means of the loss terms over a logging window (one `metrics.jsonl` record).
+//! The logging and checkpointing a training loop shares (`train stage1 | stage2 | vlm-pretrain`):
+//! running means of the loss terms over a logging window, written as one `metrics.jsonl` record,
+//! the first and last window kept for `report.json`, and the step's checkpoint.
 
 use std::collections::BTreeMap;
+
+use anyhow::Result;
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use indicatif::ProgressBar;
+use serde_json::json;
+
+use crate::checkpoint::TrainState;
+use crate::run_dir::{CONFIG_FILE, MODEL_FILE, MetricsLog, OPTIMIZER_FILE, RunDir};
 
 #[derive(Default)]
 pub struct Window {
@@ -10,6 +21,22 @@ pub struct Window {
     pub rows: u64,
     /// Seconds of training in the window.
     pub seconds: f64,
+}
+
+/// What a run's report says of its training: the first and last window's means, the rows
+/// trained on and the seconds it took (this invocation's).
+#[derive(Default)]
+pub struct Summary {
+    pub first: Option<BTreeMap<String, f64>>,
+    pub last: BTreeMap<String, f64>,
+    pub rows: u64,
+    pub seconds: f64,
+}
+
+impl Summary {
+    pub fn samples_per_second(&self) -> f64 {
+        self.rows as f64 / self.seconds.max(1e-9)
+    }
 }
 
 impl Window {
@@ -27,6 +54,59 @@ impl Window {
     pub fn means(&self) -> BTreeMap<String, f64> {
         self.sums.iter().map(|(k, &(sum, count))| (k.clone(), sum / count as f64)).collect()
     }
+
+    /// Ends the window at optimizer step `step`: appends its record (`kind`, `step`, each term's
+    /// mean, `lr`, `grad_norm`, `samples_per_second`) to `metrics`, shows it on `bar`, keeps its
+    /// means in `summary` and starts the next window.
+    pub fn flush(
+        &mut self,
+        step: u64,
+        lr: f64,
+        grad_norm: f64,
+        metrics: &mut MetricsLog,
+        bar: &ProgressBar,
+        summary: &mut Summary,
+    ) -> Result<()> {
+        let means = self.means();
+        let rate = self.rows as f64 / self.seconds.max(1e-9);
+        summary.rows += self.rows;
+        let mut record = serde_json::Map::new();
+        record.insert("kind".into(), json!("train"));
+        record.insert("step".into(), json!(step));
+        for (k, v) in &means {
+            record.insert(k.clone(), json!(v));
+        }
+        record.insert("lr".into(), json!(lr));
+        record.insert("grad_norm".into(), json!(grad_norm));
+        record.insert("samples_per_second".into(), json!(rate));
+        metrics.append(&record.into())?;
+        let shown: Vec<String> = means.iter().map(|(k, v)| format!("{k} {v:.4}")).collect();
+        bar.set_message(format!("{}  {rate:.1} samples/s", shown.join(" ")));
+        summary.first.get_or_insert_with(|| means.clone());
+        summary.last = means;
+        *self = Window::default();
+        Ok(())
+    }
+}
+
+/// Saves checkpoint `state.step` of `run` (keeping the last `keep`): the model (`model.bpk`), the
+/// optimizer (`optimizer.bpk`), `state.json` and the run's config.
+pub fn save_checkpoint<M: Module>(
+    run: &RunDir,
+    keep: usize,
+    state: &TrainState,
+    config_text: &str,
+    model: &M,
+    optimizer: &ModuleOptimizer,
+) -> Result<()> {
+    run.checkpoints(keep).save(state.step, |dir| {
+        model.clone().save_file(dir.join(MODEL_FILE))?;
+        optimizer.save(dir.join(OPTIMIZER_FILE))?;
+        state.save(dir)?;
+        std::fs::write(dir.join(CONFIG_FILE), config_text)?;
+        Ok(())
+    })?;
+    Ok(())
 }
 
 #[cfg(test)]

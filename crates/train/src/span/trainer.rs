@@ -35,17 +35,13 @@ use crate::clip::clip_global_norm;
 use crate::config::{StageRun, TrainConfig};
 use crate::param_groups::{ModuleVisit, split_off};
 use crate::progress::step_bar;
-use crate::run_dir::{CONFIG_FILE, write_atomic};
+pub use crate::run_dir::{LOSS_PLOT, MODEL_FILE};
+use crate::run_dir::{OPTIMIZER_FILE, write_atomic};
 use crate::setup::{Setup, check_grid, open_dataset, setup};
-use crate::window::Window;
+use crate::window::{Summary, Window, save_checkpoint};
 
-/// The final weights of a stage, in its run directory.
-pub const MODEL_FILE: &str = "model.bpk";
 pub const TOKENIZER_FILE: &str = "tokenizer.json";
 pub const VLM_CONFIG_FILE: &str = "vlm.json";
-pub(crate) const OPTIMIZER_FILE: &str = "optimizer.bpk";
-/// The loss curves of the run (`train::plot`).
-pub const LOSS_PLOT: &str = "loss.png";
 
 /// What `train stage1` / `train stage2` was asked to do.
 #[derive(Debug, Clone)]
@@ -339,9 +335,7 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
     let bar = step_bar(start, end);
     bar.set_prefix(name.clone());
     let mut window = Window::default();
-    let (mut first, mut last) = (None, BTreeMap::new());
-    let mut train_seconds = 0.0;
-    let mut total_rows = 0u64;
+    let mut summary = Summary::default();
     for step in start..end {
         let started = Instant::now();
         let mut accumulator = GradientsAccumulator::<SpanNav>::new();
@@ -385,38 +379,15 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         model = optimizer.step(lr, model, backbone);
         model = optimizer.step(lr * head_scale, model, heads);
         let seconds = started.elapsed().as_secs_f64();
-        train_seconds += seconds;
+        summary.seconds += seconds;
         window.seconds += seconds;
         let done = step + 1;
         if done % sc.log_every == 0 || done == end {
-            let means = window.means();
-            let rate = window.rows as f64 / window.seconds.max(1e-9);
-            total_rows += window.rows;
-            let mut record = serde_json::Map::new();
-            record.insert("kind".into(), json!("train"));
-            record.insert("step".into(), json!(done));
-            for (k, v) in &means {
-                record.insert(k.clone(), json!(v));
-            }
-            record.insert("lr".into(), json!(lr));
-            record.insert("grad_norm".into(), json!(grad_norm));
-            record.insert("samples_per_second".into(), json!(rate));
-            metrics.append(&record.into())?;
-            let terms: Vec<String> = means.iter().map(|(k, v)| format!("{k} {v:.4}")).collect();
-            bar.set_message(format!("{}  {rate:.1} samples/s", terms.join(" ")));
-            first.get_or_insert_with(|| means.clone());
-            last = means;
-            window = Window::default();
+            window.flush(done, lr, grad_norm, &mut metrics, &bar, &mut summary)?;
         }
         if done % sc.checkpoint_every == 0 || done == end {
             let state = TrainState { step: done, epoch: 0, batch_in_epoch: done, seed: config.seed };
-            setup.run.checkpoints(sc.keep_checkpoints).save(done, |dir| {
-                model.clone().save_file(dir.join(MODEL_FILE))?;
-                optimizer.save(dir.join(OPTIMIZER_FILE))?;
-                state.save(dir)?;
-                std::fs::write(dir.join(CONFIG_FILE), &config_text)?;
-                Ok(())
-            })?;
+            save_checkpoint(&setup.run, sc.keep_checkpoints, &state, &config_text, &model, &optimizer)?;
         }
         bar.inc(1);
     }
@@ -433,10 +404,10 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         backend: args.backend,
         steps: end.max(start),
         total_steps: total,
-        train_seconds,
-        samples_per_second: total_rows as f64 / train_seconds.max(1e-9),
-        first_losses: first.unwrap_or_default(),
-        last_losses: last,
+        train_seconds: summary.seconds,
+        samples_per_second: summary.samples_per_second(),
+        first_losses: summary.first.unwrap_or_default(),
+        last_losses: summary.last,
         val_act: evaluation.act,
         val_act_teacher: evaluation.act_teacher,
         val_occ: evaluation.occ,

@@ -38,20 +38,18 @@ use crate::clip::clip_global_norm;
 use crate::config::{TrainConfig, WorldPretrainRun};
 use crate::param_groups::split_off;
 use crate::progress::step_bar;
-use crate::run_dir::{CONFIG_FILE, write_atomic};
+use crate::run_dir::{LOSS_PLOT, METRICS_FILE, MODEL_FILE, OPTIMIZER_FILE, write_atomic};
 use crate::setup::{open_dataset, setup};
 use crate::span::batch::Inputs;
 use crate::span::losses::qa_loss;
 use crate::span::samples::{Corpus, batch_rng};
 use crate::span::tokenizer::train_tokenizer;
-use crate::span::trainer::{OPTIMIZER_FILE, TOKENIZER_FILE, fit_to_tokenizer};
-use crate::window::Window;
+use crate::span::trainer::{TOKENIZER_FILE, fit_to_tokenizer};
+use crate::window::{Summary, Window, save_checkpoint};
 
 /// The pretrained VLM's files in the run directory (an HF Qwen3-VL directory).
 pub const HF_CONFIG_FILE: &str = "config.json";
 pub const HF_WEIGHTS_FILE: &str = "model.safetensors";
-/// The VLM and its heads, in a checkpoint.
-const MODEL_FILE: &str = "model.bpk";
 
 /// What `train vlm-pretrain` was asked to do.
 #[derive(Debug, Clone)]
@@ -237,8 +235,7 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
     let bar = step_bar(start, end);
     bar.set_prefix("vlm-pretrain");
     let mut window = Window::default();
-    let (mut first, mut last) = (None, BTreeMap::new());
-    let (mut train_seconds, mut total_rows) = (0.0, 0u64);
+    let mut summary = Summary::default();
     let l = &wc.loss;
     for step in start..end {
         let started = Instant::now();
@@ -289,38 +286,15 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
         model = optimizer.step(lr, model, backbone);
         model = optimizer.step(lr * head_scale, model, heads);
         let seconds = started.elapsed().as_secs_f64();
-        train_seconds += seconds;
+        summary.seconds += seconds;
         window.seconds += seconds;
         let done = step + 1;
         if done % wc.log_every == 0 || done == end {
-            let means = window.means();
-            let rate = window.rows as f64 / window.seconds.max(1e-9);
-            total_rows += window.rows;
-            let mut record = serde_json::Map::new();
-            record.insert("kind".into(), json!("train"));
-            record.insert("step".into(), json!(done));
-            for (k, v) in &means {
-                record.insert(k.clone(), json!(v));
-            }
-            record.insert("lr".into(), json!(lr));
-            record.insert("grad_norm".into(), json!(grad_norm));
-            record.insert("samples_per_second".into(), json!(rate));
-            metrics.append(&record.into())?;
-            let shown: Vec<String> = means.iter().map(|(k, v)| format!("{k} {v:.4}")).collect();
-            bar.set_message(format!("{}  {rate:.1} samples/s", shown.join(" ")));
-            first.get_or_insert_with(|| means.clone());
-            last = means;
-            window = Window::default();
+            window.flush(done, lr, grad_norm, &mut metrics, &bar, &mut summary)?;
         }
         if done % wc.checkpoint_every == 0 || done == end {
             let state = TrainState { step: done, epoch: 0, batch_in_epoch: done, seed: config.seed };
-            setup.run.checkpoints(wc.keep_checkpoints).save(done, |dir| {
-                model.clone().save_file(dir.join(MODEL_FILE))?;
-                optimizer.save(dir.join(OPTIMIZER_FILE))?;
-                state.save(dir)?;
-                std::fs::write(dir.join(CONFIG_FILE), &config_text)?;
-                Ok(())
-            })?;
+            save_checkpoint(&setup.run, wc.keep_checkpoints, &state, &config_text, &model, &optimizer)?;
         }
         bar.inc(1);
     }
@@ -335,10 +309,10 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
         backend: args.backend,
         steps: end.max(start),
         total_steps: total,
-        train_seconds,
-        samples_per_second: total_rows as f64 / train_seconds.max(1e-9),
-        first_losses: first.unwrap_or_default(),
-        last_losses: last,
+        train_seconds: summary.seconds,
+        samples_per_second: summary.samples_per_second(),
+        first_losses: summary.first.unwrap_or_default(),
+        last_losses: summary.last,
         val_depth: v.val_depth,
         val_depth_constant: v.val_depth_constant,
         val_bev: v.val_bev,
@@ -354,10 +328,10 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
     metrics.append(&record)?;
     setup.run.write_report(&report)?;
     let series = crate::plot::train_series(
-        &root.join(crate::run_dir::METRICS_FILE),
+        &root.join(METRICS_FILE),
         &["loss", "depth", "bev", "qa", "grounding"],
     )?;
-    crate::plot::loss_curves(&series, &root.join(crate::span::trainer::LOSS_PLOT))?;
+    crate::plot::loss_curves(&series, &root.join(LOSS_PLOT))?;
     Ok(report)
 }
 
