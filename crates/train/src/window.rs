@@ -4,7 +4,9 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::Result;
+use std::path::Path;
+
+use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use indicatif::ProgressBar;
@@ -13,7 +15,11 @@ use serde_json::json;
 use crate::checkpoint::TrainState;
 use crate::run_dir::{CONFIG_FILE, MODEL_FILE, MetricsLog, OPTIMIZER_FILE, RunDir};
 
-#[derive(Default)]
+/// A checkpoint's copy of the logging window it was taken in, so that a resumed run's first
+/// record covers the same micro-batches as the uninterrupted run's.
+const WINDOW_FILE: &str = "window.json";
+
+#[derive(Default, Debug, PartialEq)]
 pub struct Window {
     /// Each term's sum and the micro-batches that had it.
     sums: BTreeMap<String, (f64, u64)>,
@@ -39,7 +45,38 @@ impl Summary {
     }
 }
 
+/// [`Window`] on disk: sums as the bits of their `f64`s, so that they read back exactly.
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct WindowFile {
+    sums: BTreeMap<String, (u64, u64)>,
+    rows: u64,
+    seconds: f64,
+}
+
 impl Window {
+    /// The window saved in `checkpoint` (an empty one for a checkpoint without it, written
+    /// before windows were saved).
+    pub fn load(checkpoint: &Path) -> Result<Self> {
+        let path = checkpoint.join(WINDOW_FILE);
+        if !path.exists() {
+            return Ok(Self::default());
+        }
+        let text =
+            std::fs::read_to_string(&path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let file: WindowFile = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a logging window", path.display()))?;
+        let sums = file.sums.into_iter().map(|(k, (bits, n))| (k, (f64::from_bits(bits), n))).collect();
+        Ok(Self { sums, rows: file.rows, seconds: file.seconds })
+    }
+
+    fn save(&self, checkpoint: &Path) -> Result<()> {
+        let sums = self.sums.iter().map(|(k, &(sum, n))| (k.clone(), (sum.to_bits(), n))).collect();
+        let file = WindowFile { sums, rows: self.rows, seconds: self.seconds };
+        std::fs::write(checkpoint.join(WINDOW_FILE), serde_json::to_string(&file)?)?;
+        Ok(())
+    }
+
     /// Adds one micro-batch's terms (a batch may lack a term, such as a loss of rows it has none
     /// of).
     pub fn add(&mut self, terms: &[(&'static str, f64)]) {
@@ -90,16 +127,18 @@ impl Window {
 }
 
 /// Saves checkpoint `state.step` of `run` (keeping the last `keep`): the model (`model.bpk`), the
-/// optimizer (`optimizer.bpk`), `state.json` and the run's config.
+/// optimizer (`optimizer.bpk`), `state.json`, the logging window so far (`window.json`) and the
+/// run's config.
 pub fn save_checkpoint<M: Module>(
     run: &RunDir,
     keep: usize,
     state: &TrainState,
     config_text: &str,
-    model: &M,
-    optimizer: &ModuleOptimizer,
+    (model, optimizer): (&M, &ModuleOptimizer),
+    window: &Window,
 ) -> Result<()> {
     run.checkpoints(keep).save(state.step, |dir| {
+        window.save(dir)?;
         model.clone().save_file(dir.join(MODEL_FILE))?;
         optimizer.save(dir.join(OPTIMIZER_FILE))?;
         state.save(dir)?;
@@ -121,5 +160,18 @@ mod tests {
         let means = window.means();
         assert_eq!((means["loss"], means["bev"]), (2.0, 0.5));
         assert!(Window::default().means().is_empty());
+    }
+
+    #[test]
+    fn a_window_reads_back_exactly_from_its_checkpoint() {
+        let tmp = tempfile::tempdir().unwrap();
+        let mut window = Window { rows: 7, seconds: 1.25, ..Window::default() };
+        window.add(&[("loss", 0.1 + 0.2), ("qa", 1.0 / 3.0)]);
+        window.save(tmp.path()).unwrap();
+        assert_eq!(Window::load(tmp.path()).unwrap(), window);
+        assert_eq!(Window::load(&tmp.path().join("older")).unwrap(), Window::default());
+        std::fs::write(tmp.path().join(WINDOW_FILE), "{}").unwrap();
+        let e = format!("{:#}", Window::load(tmp.path()).unwrap_err());
+        assert!(e.contains("window.json"), "{e}");
     }
 }

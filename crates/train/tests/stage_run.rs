@@ -237,6 +237,35 @@ fn resuming_reproduces_the_uninterrupted_run() {
     }
 }
 
+/// A run killed inside a logging window (`log_every` 3 does not divide `checkpoint_every` 4):
+/// the checkpoint carries the window so far, and the resumed run's records equal the
+/// uninterrupted run's.
+#[test]
+fn a_run_resumed_inside_a_logging_window_writes_the_same_records() {
+    let _guard = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let config = write_config(tmp.path(), 6, "");
+    let text = fs::read_to_string(&config).unwrap().replace("log_every = 1\n", "log_every = 3\n");
+    let text = text.replace("checkpoint_every = 3\n", "checkpoint_every = 4\n");
+    fs::write(&config, text).unwrap();
+    let straight = tmp.path().join("straight");
+    run(&args(StageKind::One, Some(config.clone()), &straight, None, None, false)).unwrap();
+    // Stopped after step 5, then the step-5 checkpoint lost: what a kill at step 5 leaves.
+    let killed = tmp.path().join("killed");
+    run(&args(StageKind::One, Some(config), &killed, None, Some(5), false)).unwrap();
+    fs::remove_dir_all(killed.join("checkpoints/step-00000005")).unwrap();
+    run(&args(StageKind::One, None, &killed, None, None, true)).unwrap();
+    let (a, b) = (train_records(&straight), train_records(&killed));
+    assert_eq!(a.iter().map(|r| r["step"].as_u64().unwrap()).collect::<Vec<_>>(), [3, 6]);
+    assert_eq!(a.len(), b.len());
+    for (ra, rb) in a.iter().zip(&b) {
+        for term in ["loss", "occ", "latent", "act", "qa"] {
+            let (x, y) = (ra[term].as_f64().unwrap(), rb[term].as_f64().unwrap());
+            assert!((x - y).abs() <= 1e-6 * x.abs().max(1.0), "step {}: {term} {x} vs {y}", ra["step"]);
+        }
+    }
+}
+
 #[test]
 fn bad_input_stops_before_any_step() {
     let _guard = serial();

@@ -172,6 +172,33 @@ fn a_resumed_run_equals_the_uninterrupted_one() {
 }
 
 #[test]
+fn a_run_resumed_inside_a_logging_window_writes_the_same_records() {
+    let _guard = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let config = write_config(tmp.path(), &micro_dataset(), 6, "");
+    let text = fs::read_to_string(&config).unwrap().replace("log_every = 1\n", "log_every = 3\n");
+    fs::write(&config, text.replace("checkpoint_every = 3\n", "checkpoint_every = 4\n")).unwrap();
+    let whole = tmp.path().join("whole");
+    run(&args(Some(config.clone()), &whole, None, false)).unwrap();
+    // Stopped after step 5, then the step-5 checkpoint lost: what a kill at step 5 leaves.
+    let killed = tmp.path().join("killed");
+    run(&args(Some(config), &killed, Some(5), false)).unwrap();
+    fs::remove_dir_all(killed.join("checkpoints/step-00000005")).unwrap();
+    run(&args(None, &killed, None, true)).unwrap();
+    let strip = |rs: Vec<Value>| -> Vec<Value> {
+        rs.into_iter()
+            .map(|mut r| {
+                r.as_object_mut().unwrap().remove("samples_per_second");
+                r
+            })
+            .collect()
+    };
+    let records = strip(train_records(&whole));
+    assert_eq!(records.iter().map(|r| r["step"].as_u64().unwrap()).collect::<Vec<_>>(), [3, 6]);
+    assert_eq!(strip(train_records(&killed)), records);
+}
+
+#[test]
 fn bad_input_is_refused_before_any_step() {
     let _guard = serial();
     let tmp = tempfile::tempdir().unwrap();

@@ -334,7 +334,10 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
     let name = format!("stage{}", stage.number());
     let bar = step_bar(start, end);
     bar.set_prefix(name.clone());
-    let mut window = Window::default();
+    let mut window = match &setup.resume_from {
+        Some(checkpoint) => Window::load(checkpoint)?,
+        None => Window::default(),
+    };
     let mut summary = Summary::default();
     for step in start..end {
         let started = Instant::now();
@@ -387,7 +390,14 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         }
         if done % sc.checkpoint_every == 0 || done == end {
             let state = TrainState { step: done, epoch: 0, batch_in_epoch: done, seed: config.seed };
-            save_checkpoint(&setup.run, sc.keep_checkpoints, &state, &config_text, &model, &optimizer)?;
+            save_checkpoint(
+                &setup.run,
+                sc.keep_checkpoints,
+                &state,
+                &config_text,
+                (&model, &optimizer),
+                &window,
+            )?;
         }
         bar.inc(1);
     }

@@ -234,7 +234,10 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
     let config_text = std::fs::read_to_string(setup.run.config_path())?;
     let bar = step_bar(start, end);
     bar.set_prefix("vlm-pretrain");
-    let mut window = Window::default();
+    let mut window = match &setup.resume_from {
+        Some(checkpoint) => Window::load(checkpoint)?,
+        None => Window::default(),
+    };
     let mut summary = Summary::default();
     let l = &wc.loss;
     for step in start..end {
@@ -294,7 +297,14 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
         }
         if done % wc.checkpoint_every == 0 || done == end {
             let state = TrainState { step: done, epoch: 0, batch_in_epoch: done, seed: config.seed };
-            save_checkpoint(&setup.run, wc.keep_checkpoints, &state, &config_text, &model, &optimizer)?;
+            save_checkpoint(
+                &setup.run,
+                wc.keep_checkpoints,
+                &state,
+                &config_text,
+                (&model, &optimizer),
+                &window,
+            )?;
         }
         bar.inc(1);
     }
@@ -327,10 +337,8 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
     record["step"] = json!(report.steps);
     metrics.append(&record)?;
     setup.run.write_report(&report)?;
-    let series = crate::plot::train_series(
-        &root.join(METRICS_FILE),
-        &["loss", "depth", "bev", "qa", "grounding"],
-    )?;
+    let series =
+        crate::plot::train_series(&root.join(METRICS_FILE), &["loss", "depth", "bev", "qa", "grounding"])?;
     crate::plot::loss_curves(&series, &root.join(LOSS_PLOT))?;
     Ok(report)
 }
