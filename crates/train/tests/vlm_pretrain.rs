@@ -66,6 +66,17 @@ fn train_records(out: &Path) -> Vec<Value> {
         .collect()
 }
 
+/// The training records without their timing, which differs between runs.
+fn timeless_records(out: &Path) -> Vec<Value> {
+    train_records(out)
+        .into_iter()
+        .map(|mut r| {
+            r.as_object_mut().unwrap().remove("samples_per_second");
+            r
+        })
+        .collect()
+}
+
 #[test]
 fn pretraining_writes_the_trained_vlm_in_hf_layout_and_stage1_starts_from_it() {
     let _guard = serial();
@@ -156,15 +167,7 @@ fn a_resumed_run_equals_the_uninterrupted_one() {
     let split = tmp.path().join("split");
     run(&args(Some(config), &split, Some(3), false)).unwrap();
     run(&args(None, &split, None, true)).unwrap();
-    let strip = |rs: Vec<Value>| -> Vec<Value> {
-        rs.into_iter()
-            .map(|mut r| {
-                r.as_object_mut().unwrap().remove("samples_per_second");
-                r
-            })
-            .collect()
-    };
-    assert_eq!(strip(train_records(&split)), strip(train_records(&whole)));
+    assert_eq!(timeless_records(&split), timeless_records(&whole));
     assert_eq!(
         fs::read(split.join("model.safetensors")).unwrap(),
         fs::read(whole.join("model.safetensors")).unwrap()
@@ -185,17 +188,9 @@ fn a_run_resumed_inside_a_logging_window_writes_the_same_records() {
     run(&args(Some(config), &killed, Some(5), false)).unwrap();
     fs::remove_dir_all(killed.join("checkpoints/step-00000005")).unwrap();
     run(&args(None, &killed, None, true)).unwrap();
-    let strip = |rs: Vec<Value>| -> Vec<Value> {
-        rs.into_iter()
-            .map(|mut r| {
-                r.as_object_mut().unwrap().remove("samples_per_second");
-                r
-            })
-            .collect()
-    };
-    let records = strip(train_records(&whole));
+    let records = timeless_records(&whole);
     assert_eq!(records.iter().map(|r| r["step"].as_u64().unwrap()).collect::<Vec<_>>(), [3, 6]);
-    assert_eq!(strip(train_records(&killed)), records);
+    assert_eq!(timeless_records(&killed), records);
 }
 
 #[test]
