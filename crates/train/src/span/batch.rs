@@ -122,7 +122,7 @@ impl Inputs<'_> {
 
     /// The QA micro-batch of records `indices`.
     pub fn qa(&self, model: &SpanNav, indices: &[usize], device: &Device) -> Result<Vec<QaInput>> {
-        let mut visuals = Vec::with_capacity(indices.len());
+        let mut rows = Vec::with_capacity(indices.len());
         for &i in indices {
             let record = &self.corpus.qa[i];
             let images = record
@@ -131,15 +131,26 @@ impl Inputs<'_> {
                 .map(|f| self.dataset.load_frame(f, 0))
                 .collect::<Result<Vec<_>, _>>()
                 .with_context(|| format!("qa record {}", record.qa_id))?;
-            visuals.push(self.preprocess(&images, device)?);
+            rows.push((images, record.question.clone(), record.answer.clone()));
         }
+        self.qa_rows(model, rows, device)
+    }
+
+    /// QA inputs of `(frames, question, answer)` rows: the frames encoded in one vision pass,
+    /// the texts in the QA prompt (`qa_prompt`).
+    pub fn qa_rows(
+        &self,
+        model: &SpanNav,
+        rows: Vec<(Vec<RgbImage>, String, String)>,
+        device: &Device,
+    ) -> Result<Vec<QaInput>> {
+        let visuals =
+            rows.iter().map(|(images, _, _)| self.preprocess(images, device)).collect::<Result<Vec<_>>>()?;
         let encoded = model.encode_frames(&visuals.iter().collect::<Vec<_>>())?;
-        indices
-            .iter()
+        rows.iter()
             .zip(encoded)
-            .map(|(&i, frames)| {
-                let record = &self.corpus.qa[i];
-                let (question, suffix, answer) = qa_prompt(&record.question, &record.answer);
+            .map(|((_, question, answer), frames)| {
+                let (question, suffix, answer) = qa_prompt(question, answer);
                 Ok(QaInput {
                     question: encode(self.tokenizer, &question)?,
                     frames,

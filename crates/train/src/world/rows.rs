@@ -12,7 +12,7 @@ use anyhow::{Context, Result, bail};
 use burn::prelude::*;
 use data::dataset::{Dataset, TaskKind};
 use data::rng::Rng;
-use model::span_nav::{FrameRow, QaInput, SpanNav, nav_prefix, nav_suffix, qa_prompt, step_goal};
+use model::span_nav::{FrameRow, QaInput, SpanNav, nav_prefix, nav_suffix, step_goal};
 
 use super::targets::{bev_cells, bev_len, patch_log_depth};
 use crate::span::batch::Inputs;
@@ -179,32 +179,18 @@ impl Inputs<'_> {
         frames: usize,
         device: &Device,
     ) -> Result<Vec<QaInput>> {
-        let mut visuals = Vec::with_capacity(pairs.len());
-        for &(_, walk) in pairs {
+        let mut rows = Vec::with_capacity(pairs.len());
+        for &(instruction, walk) in pairs {
             let episode = &self.corpus.episodes[walk];
             let images = spaced_steps(episode.steps.len(), frames)
                 .into_iter()
                 .map(|s| self.dataset.load_frame(&episode.steps[s].frames[0], 0))
                 .collect::<Result<Vec<_>, _>>()
                 .with_context(|| format!("episode {}", episode.episode_id))?;
-            visuals.push(self.processor.preprocess(&images)?.to_visual(device));
+            let question = grounding_question(&self.corpus.episodes[instruction].instruction);
+            rows.push((images, question, grounding_answer(instruction == walk).to_owned()));
         }
-        let encoded = model.encode_frames(&visuals.iter().collect::<Vec<_>>())?;
-        pairs
-            .iter()
-            .zip(encoded)
-            .map(|(&(instruction, walk), frames)| {
-                let text = &self.corpus.episodes[instruction].instruction;
-                let (question, suffix, answer) =
-                    qa_prompt(&grounding_question(text), grounding_answer(instruction == walk));
-                Ok(QaInput {
-                    question: self.tokenizer.encode(&question)?,
-                    frames,
-                    suffix: self.tokenizer.encode(&suffix)?,
-                    answer: self.tokenizer.encode(&answer)?,
-                })
-            })
-            .collect()
+        self.qa_rows(model, rows, device)
     }
 }
 
