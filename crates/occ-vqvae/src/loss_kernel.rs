@@ -29,7 +29,7 @@ pub fn bce_with_logits(logits: &[f32], targets: &[f32]) -> (f32, Vec<f32>) {
 /// One chunk of [`bce_with_logits`]: writes the gradient, returns the sum of the losses. One
 /// `e^−|x|` serves both: `softplus(x) = max(x, 0) + ln(1 + e^−|x|)`, and `sigmoid(x)` is
 /// `1 / (1 + e^−|x|)` for `x ≥ 0`, `e^−|x| / (1 + e^−|x|)` below.
-#[multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 fn bce_chunk(gradient: &mut [f32], logits: &[f32], targets: &[f32], n: f32) -> f64 {
     let element = |x: f32, z: f32| {
         let e = exp(-x.abs());

@@ -56,7 +56,7 @@ impl NormShape {
 }
 
 /// `(Σ d, Σ d²)` of `d = v − shift`: `f32` lanes over a block, added into `f64` totals per block.
-#[multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 fn shifted_sums(values: &[f32], shift: f32) -> (f64, f64) {
     let (mut sum, mut squares) = ([0.0f64; LANES], [0.0f64; LANES]);
     let blocks = values.chunks_exact(BLOCK);
@@ -85,7 +85,7 @@ fn shifted_sums(values: &[f32], shift: f32) -> (f64, f64) {
 }
 
 /// `y = silu(scale · x + shift)` over one channel's plane.
-#[multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 fn affine_silu(y: &mut [f32], x: &[f32], scale: f32, shift: f32) {
     for (y, &x) in y.iter_mut().zip(x) {
         let a = x * scale + shift;
@@ -95,7 +95,7 @@ fn affine_silu(y: &mut [f32], x: &[f32], scale: f32, shift: f32) {
 
 /// One channel's plane of the backward pass: with `x̂ = (x − μ) · inv_std`, `a = γ · x̂ + β` and
 /// `da = dy · silu'(a)`, writes `dx̂ = γ · da` and returns `(Σ da · x̂, Σ da)`.
-#[multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 fn affine_silu_backward(
     dxhat: &mut [f32],
     x: &[f32],
@@ -141,7 +141,7 @@ fn affine_silu_backward(
 }
 
 /// `dx = inv_std · (dx̂ − mean(dx̂) − x̂ · mean(dx̂ · x̂))` over one group, in place.
-#[multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 fn group_backward(dx: &mut [f32], x: &[f32], [mean, inv_std, mean_dxhat, mean_dot]: [f32; 4]) {
     for (dx, &x) in dx.iter_mut().zip(x) {
         let xhat = (x - mean) * inv_std;

@@ -1,7 +1,7 @@
 //! Branch-free `f32` elementary functions that the compiler can vectorise: a kernel loop that
 //! calls `f32::exp` stays scalar (one libm call per element), one that calls [`exp`] runs eight
-//! lanes at a time where the loop is compiled for AVX2 (the kernels' inner loops are
-//! multiversioned: `#[multiversion(targets("x86_64+avx2+fma"))]`, chosen at run time).
+//! lanes at a time where the loop is compiled for AVX2 and sixteen for AVX-512 (the kernels'
+//! inner loops are multiversioned for both, chosen at run time).
 
 /// Lanes of the kernels' vectorised partial sums (eight `f32` in an AVX register).
 pub const LANES: usize = 8;

@@ -255,19 +255,48 @@ impl VisionModel {
         let q = apply_rotary(part(0), cos.clone(), sin.clone());
         let k = apply_rotary(part(1), cos.clone(), sin.clone());
         let value = part(2);
-        let mut outputs = Vec::with_capacity(segments.len());
+        // Attention within each segment; a run of consecutive segments of one length is one
+        // batched call, `[run, heads, len, head_dim]`.
+        let mut outputs = Vec::new();
         let mut start = 0;
-        for &len in segments {
-            let seg = |t: &Tensor<3>| t.clone().narrow(0, start, len).swap_dims(0, 1).unsqueeze_dim::<4>(0);
+        for (len, run) in equal_runs(segments) {
+            let seg = |t: &Tensor<3>| {
+                t.clone().narrow(0, start, run * len).reshape([run, len, heads, head_dim]).swap_dims(1, 2)
+            };
             let out = attention(seg(&q), seg(&k), seg(&value), None, (head_dim as f64).powf(-0.5));
-            outputs.push(out.squeeze_dim::<3>(0).swap_dims(0, 1).reshape([len, hidden]));
-            start += len;
+            outputs.push(out.swap_dims(1, 2).reshape([run * len, hidden]));
+            start += run * len;
         }
-        let x = x + block.attn.proj.forward(Tensor::cat(outputs, 0));
+        let attended = if outputs.len() == 1 { outputs.remove(0) } else { Tensor::cat(outputs, 0) };
+        let x = x + block.attn.proj.forward(attended);
         let h = block
             .mlp
             .linear_fc2
             .forward(gelu_approximate(block.mlp.linear_fc1.forward(block.norm2.forward(x.clone()))));
         x + h
+    }
+}
+
+/// `(length, count)` of each run of equal consecutive lengths, in order.
+fn equal_runs(lengths: &[usize]) -> Vec<(usize, usize)> {
+    let mut runs: Vec<(usize, usize)> = Vec::new();
+    for &len in lengths {
+        match runs.last_mut() {
+            Some((l, count)) if *l == len => *count += 1,
+            _ => runs.push((len, 1)),
+        }
+    }
+    runs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::equal_runs;
+
+    #[test]
+    fn equal_runs_groups_consecutive_lengths_only() {
+        assert_eq!(equal_runs(&[]), []);
+        assert_eq!(equal_runs(&[4, 4, 4]), [(4, 3)]);
+        assert_eq!(equal_runs(&[4, 4, 9, 4, 9, 9]), [(4, 2), (9, 1), (4, 1), (9, 2)]);
     }
 }

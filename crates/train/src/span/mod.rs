@@ -5,7 +5,9 @@ pub mod batch;
 pub mod export;
 pub mod losses;
 pub mod mirror;
+pub mod prefetch;
 pub mod samples;
+pub mod step;
 pub mod tokenizer;
 pub mod trainer;
 

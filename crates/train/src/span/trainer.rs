@@ -13,7 +13,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
-use burn::optim::{AdamWConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamWConfig, ModuleOptimizer};
 use burn::prelude::*;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use data::dataset::Dataset;
@@ -27,13 +27,13 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use super::batch::Inputs;
-use super::losses::{StageKind, latent_loss, occupancy_loss, qa_loss, stage_loss};
+use super::losses::{StageKind, latent_loss, occupancy_loss, qa_loss};
+use super::prefetch::ahead;
 use super::samples::{Corpus, batch_rng};
+use super::step::{StageStep, StepParts, Stepped};
 use super::tokenizer::train_tokenizer;
 use crate::checkpoint::TrainState;
-use crate::clip::clip_global_norm;
 use crate::config::{StageRun, TrainConfig};
-use crate::param_groups::{ModuleVisit, split_off};
 use crate::progress::step_bar;
 pub use crate::run_dir::{LOSS_PLOT, MODEL_FILE};
 use crate::run_dir::{OPTIMIZER_FILE, write_atomic};
@@ -42,6 +42,8 @@ use crate::window::{Summary, Window, save_checkpoint};
 
 pub const TOKENIZER_FILE: &str = "tokenizer.json";
 pub const VLM_CONFIG_FILE: &str = "vlm.json";
+/// Steps read ahead of the trainer on the prefetch thread.
+const PREFETCH_STEPS: usize = 2;
 
 /// What `train stage1` / `train stage2` was asked to do.
 #[derive(Debug, Clone)]
@@ -67,6 +69,9 @@ pub struct StageReport {
     pub train_seconds: f64,
     /// Navigation plus QA rows per second of training.
     pub samples_per_second: f64,
+    /// Where this invocation's training seconds went (absent in runs from before it was kept).
+    #[serde(default)]
+    pub seconds_by_part: StepParts,
     /// Each loss term's mean over the first and the last logging window of this invocation.
     pub first_losses: BTreeMap<String, f64>,
     pub last_losses: BTreeMap<String, f64>,
@@ -87,21 +92,21 @@ pub struct StageReport {
 }
 
 impl StageKind {
-    fn number(self) -> u8 {
+    pub(super) fn number(self) -> u8 {
         match self {
             StageKind::One => 1,
             StageKind::Two => 2,
         }
     }
 
-    fn run_config(self, config: &TrainConfig) -> &StageRun {
+    pub(super) fn run_config(self, config: &TrainConfig) -> &StageRun {
         match self {
             StageKind::One => &config.stage1,
             StageKind::Two => &config.stage2,
         }
     }
 
-    fn forcing(self) -> Forcing {
+    pub(super) fn forcing(self) -> Forcing {
         match self {
             StageKind::One => Forcing::Teacher,
             StageKind::Two => Forcing::Student,
@@ -110,11 +115,7 @@ impl StageKind {
 }
 
 /// The random VLM's config with the tokenizer's vocabulary and special-token ids.
-pub(crate) fn fit_to_tokenizer(
-    mut vlm: Qwen3VlConfig,
-    tokenizer: &Tokenizer,
-    path: &Path,
-) -> Result<Qwen3VlConfig> {
+pub fn fit_to_tokenizer(mut vlm: Qwen3VlConfig, tokenizer: &Tokenizer, path: &Path) -> Result<Qwen3VlConfig> {
     let id = |name: &str| {
         tokenizer
             .token_id(name)
@@ -126,21 +127,6 @@ pub(crate) fn fit_to_tokenizer(
     vlm.vision_start_token_id = id("<|vision_start|>")?;
     vlm.vision_end_token_id = id("<|vision_end|>")?;
     Ok(vlm)
-}
-
-/// The parameters trained at `head_lr`.
-fn head_modules(model: &SpanNav) -> Vec<&dyn ModuleVisit> {
-    let mut parts: Vec<&dyn ModuleVisit> =
-        vec![&model.action_query, &model.view_embed, &model.time_embed, &model.action_head];
-    if let Some(s) = &model.spatial {
-        parts.extend([&s.o2h as &dyn ModuleVisit, &s.h2o, &s.queries]);
-    }
-    parts
-}
-
-/// Splits `grads` into (backbone, heads).
-fn split_heads(model: &SpanNav, grads: GradientsParams) -> (GradientsParams, GradientsParams) {
-    split_off(&head_modules(model), grads)
 }
 
 /// Stage 2's `--from`, checked to be a finished stage-1 run.
@@ -302,7 +288,7 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         true => inference.clone().autodiff().gradient_checkpointing(),
         false => inference.clone().autodiff(),
     };
-    let (mut model, tokenizer, vlm) = build(&setup, from.as_deref(), stage, &corpus, &device)?;
+    let (model, tokenizer, vlm) = build(&setup, from.as_deref(), stage, &corpus, &device)?;
     let processor = model::span_nav::image_processor(&vlm);
     let mut optimizer: ModuleOptimizer =
         AdamWConfig::new().with_weight_decay(sc.optim.weight_decay as f32).init();
@@ -321,7 +307,6 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
     let total = sc.steps;
     let end = args.max_steps.map_or(total, |m| m.min(total));
     let schedule = sc.optim.schedule(total);
-    let head_scale = sc.head_lr / sc.optim.lr;
     let mut metrics = setup.run.metrics(setup.resume_from.as_ref().map(|_| start))?;
     let config_text = std::fs::read_to_string(setup.run.config_path())?;
     let inputs = Inputs {
@@ -339,75 +324,68 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         None => Window::default(),
     };
     let mut summary = Summary::default();
-    for step in start..end {
-        let started = Instant::now();
-        let mut accumulator = GradientsAccumulator::<SpanNav>::new();
-        for micro in 0..sc.grad_accum {
-            let mut rng = batch_rng(config.seed, step, micro);
-            let drawn = corpus.draw_nav(&tasks, &config.span_nav.history, sc.batch_size, sc.mirror, &mut rng);
-            let qa_rows = corpus.draw_qa(sc.qa_batch_size, &mut rng);
-            let nav = inputs.nav(&model, &drawn, &device)?;
-            let out = model.forward(&nav.inputs, nav.occupancy.as_ref(), stage.forcing())?;
-            let qa = if qa_rows.is_empty() {
-                None
-            } else {
-                Some(model.qa_forward(&inputs.qa(&model, &qa_rows, &device)?)?)
+    let mut parts = StepParts::default();
+    let stepper = StageStep { inputs, stage, run: &sc, tasks, span_nav: &config.span_nav, seed: config.seed };
+    let model = std::thread::scope(|scope| -> Result<SpanNav> {
+        let mut model = model;
+        let reads = ahead(scope, start..end, PREFETCH_STEPS, |step| stepper.read(step));
+        for step in start..end {
+            let started = Instant::now();
+            let (micros, read_seconds) = reads.next()?;
+            parts.data += read_seconds;
+            parts.wait += started.elapsed().as_secs_f64();
+            let rows: u64 = micros.iter().map(|m| m.rows()).sum();
+            let lr = schedule.lr(step);
+            let (trained, terms, grad_norm) = match stepper.train(
+                model,
+                &mut optimizer,
+                micros,
+                lr,
+                &mut parts,
+            )? {
+                Stepped::Done { model, terms, grad_norm } => (*model, terms, grad_norm),
+                Stepped::NonFinite { term, value } => {
+                    let kept = setup.run.checkpoints(sc.keep_checkpoints).latest()?;
+                    bail!(
+                        "step {}: the loss term `{term}` is {value}; stopping with nothing written for this step (last \
+                         good checkpoint: {}). Lower `{name}.optim.lr` / `{name}.head_lr` or raise `{name}.optim.grad_clip`.",
+                        step + 1,
+                        kept.map_or("none".to_owned(), |(_, p)| p.display().to_string())
+                    );
+                }
             };
-            let losses =
-                stage_loss(stage, &sc.loss, &out, nav.occupancy.as_ref(), &nav.trajectories, qa.as_ref());
-            let mut host: Vec<(&'static str, f64)> = Vec::with_capacity(losses.terms.len() + 1);
-            host.push(("loss", f64::from(losses.total.clone().into_scalar::<f32>())));
-            for (n, t) in &losses.terms {
-                host.push((n, f64::from(t.clone().into_scalar::<f32>())));
+            model = trained;
+            terms.iter().for_each(|t| window.add(t));
+            window.rows += rows;
+            let seconds = started.elapsed().as_secs_f64();
+            summary.seconds += seconds;
+            window.seconds += seconds;
+            let done = step + 1;
+            if done % sc.log_every == 0 || done == end {
+                window.flush(done, lr, grad_norm, &mut metrics, &bar, &mut summary)?;
             }
-            if let Some((bad, v)) = host.iter().find(|(_, v)| !v.is_finite()) {
-                let kept = setup.run.checkpoints(sc.keep_checkpoints).latest()?;
-                bail!(
-                    "step {}: the loss term `{bad}` is {v}; stopping with nothing written for this step (last good \
-                     checkpoint: {}). Lower `{name}.optim.lr` / `{name}.head_lr` or raise `{name}.optim.grad_clip`.",
-                    step + 1,
-                    kept.map_or("none".to_owned(), |(_, p)| p.display().to_string())
-                );
+            if done % sc.checkpoint_every == 0 || done == end {
+                let state = TrainState { step: done, epoch: 0, batch_in_epoch: done, seed: config.seed };
+                save_checkpoint(
+                    &setup.run,
+                    sc.keep_checkpoints,
+                    &state,
+                    &config_text,
+                    (&model, &optimizer),
+                    &window,
+                )?;
             }
-            window.add(&host);
-            window.rows += (drawn.len() + qa_rows.len()) as u64;
-            let grads =
-                GradientsParams::from_grads(losses.total.div_scalar(sc.grad_accum as f64).backward(), &model);
-            accumulator.accumulate(&model, grads);
+            bar.inc(1);
         }
-        let mut grads = accumulator.grads();
-        let grad_norm = clip_global_norm(&model, &mut grads, sc.optim.grad_clip);
-        let (backbone, heads) = split_heads(&model, grads);
-        let lr = schedule.lr(step);
-        model = optimizer.step(lr, model, backbone);
-        model = optimizer.step(lr * head_scale, model, heads);
-        let seconds = started.elapsed().as_secs_f64();
-        summary.seconds += seconds;
-        window.seconds += seconds;
-        let done = step + 1;
-        if done % sc.log_every == 0 || done == end {
-            window.flush(done, lr, grad_norm, &mut metrics, &bar, &mut summary)?;
-        }
-        if done % sc.checkpoint_every == 0 || done == end {
-            let state = TrainState { step: done, epoch: 0, batch_in_epoch: done, seed: config.seed };
-            save_checkpoint(
-                &setup.run,
-                sc.keep_checkpoints,
-                &state,
-                &config_text,
-                (&model, &optimizer),
-                &window,
-            )?;
-        }
-        bar.inc(1);
-    }
+        Ok(model)
+    })?;
     bar.finish_and_clear();
     let trained = model.valid();
     data::durable::write_with(&setup.run.root().join(MODEL_FILE), |tmp| {
         trained.clone().save_file(tmp).map_err(|e| std::io::Error::other(e.to_string()))
     })
     .context("writing the final model")?;
-    let val_inputs = Inputs { corpus: &val, ..inputs };
+    let val_inputs = Inputs { corpus: &val, ..stepper.inputs };
     let evaluation = validate(&trained, &val_inputs, &config, &sc, &inference)?;
     let report = StageReport {
         stage: stage.number(),
@@ -416,6 +394,7 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         total_steps: total,
         train_seconds: summary.seconds,
         samples_per_second: summary.samples_per_second(),
+        seconds_by_part: parts,
         first_losses: summary.first.unwrap_or_default(),
         last_losses: summary.last,
         val_act: evaluation.act,
