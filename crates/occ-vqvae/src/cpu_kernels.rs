@@ -366,7 +366,7 @@ impl<B: SliceBackend> Backward<B, 3> for NormSiluBackward {
 
 /// Whether the tensors lie on a device of a [`SliceBackend`] (`device`) and are all `f32`, where
 /// the kernels run.
-fn on_kernel_backend(device: Device, dtypes: &[DType]) -> bool {
+pub fn on_kernel_backend(device: Device, dtypes: &[DType]) -> bool {
     let inner = device.inner();
     #[cfg(feature = "ndarray")]
     #[allow(deprecated)]

@@ -9,6 +9,7 @@ pub mod conv_kernel;
 pub mod cpu_kernels;
 pub mod loss;
 pub mod loss_kernel;
+pub mod matmul;
 pub mod model;
 pub mod norm;
 pub mod norm_kernel;

@@ -69,16 +69,8 @@ pub fn apply_rotary<const D: usize>(x: Tensor<D>, cos: Tensor<D>, sin: Tensor<D>
     x.clone() * cos + rotate_half(x) * sin
 }
 
-/// Softmax attention `softmax(q·kᵀ·scale + bias)·v` on `[B, H, S_q, d]` × `[B, H, S_k, d]`;
-/// `bias` is additive (`-inf` masks), broadcast to `[B, H, S_q, S_k]`.
-pub fn attention(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, bias: Option<Tensor<4>>, scale: f64) -> Tensor<4> {
-    let scores = q.matmul(k.swap_dims(2, 3)).mul_scalar(scale);
-    let scores = match bias {
-        Some(bias) => scores + bias,
-        None => scores,
-    };
-    burn::tensor::activation::softmax(scores, 3).matmul(v)
-}
+/// Softmax attention (`crate::attention`: one fused kernel on the CPU backends).
+pub use crate::attention::attention;
 
 /// `[B, H_kv, S, d]` → `[B, H_kv · n, S, d]`, each kv head repeated for its `n` query heads.
 pub fn repeat_kv(x: Tensor<4>, n: usize) -> Tensor<4> {

@@ -7,7 +7,9 @@
 
 use burn::nn::{Embedding, EmbeddingConfig, Linear};
 use burn::prelude::*;
-use burn::tensor::activation::{gelu, gelu_approximate};
+use burn::tensor::activation::gelu;
+
+use crate::gelu::gelu_tanh;
 
 use super::config::{Qwen3VlConfig, VisionConfig};
 use super::error::InputError;
@@ -272,7 +274,7 @@ impl VisionModel {
         let h = block
             .mlp
             .linear_fc2
-            .forward(gelu_approximate(block.mlp.linear_fc1.forward(block.norm2.forward(x.clone()))));
+            .forward(gelu_tanh(block.mlp.linear_fc1.forward(block.norm2.forward(x.clone()))));
         x + h
     }
 }

@@ -1,0 +1,87 @@
+//! The fused operations on flex, with autodiff, against the same functions composed of burn's
+//! operations: attention (`model::attention`; outputs and the gradients of `q`, `k` and `v`,
+//! with and without a mask broadcast over batch and heads) and the tanh GELU (`model::gelu`).
+
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use model::attention::attention;
+use model::gelu::gelu_tanh;
+
+fn composed(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, bias: Option<Tensor<4>>, scale: f64) -> Tensor<4> {
+    let scores = q.matmul(k.swap_dims(2, 3)).mul_scalar(scale);
+    let scores = match bias {
+        Some(b) => scores + b,
+        None => scores,
+    };
+    burn::tensor::activation::softmax(scores, 3).matmul(v)
+}
+
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().unwrap()
+}
+
+fn assert_close(name: &str, got: Vec<f32>, want: Vec<f32>) {
+    assert_eq!(got.len(), want.len(), "{name}");
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        assert!((g - w).abs() <= 1e-5 + 1e-4 * w.abs(), "{name}[{i}]: {g} vs {w}");
+    }
+}
+
+#[test]
+fn the_fused_attention_and_its_gradients_equal_the_composed_ones() {
+    let device = Device::flex().autodiff();
+    let (b, h, sq, sk, d, e) = (2, 3, 5, 7, 4, 6);
+    let causal: Vec<f32> =
+        (0..sq * sk).map(|x| if x % sk > x / sk + 2 { f32::NEG_INFINITY } else { 0.0 }).collect();
+    let mask = Tensor::<4>::from_data(TensorData::new(causal, [1, 1, sq, sk]), &device);
+    for bias in [None, Some(mask)] {
+        let leaf = |shape: [usize; 4]| {
+            Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), &device).require_grad()
+        };
+        let (q, k, v) = (leaf([b, h, sq, d]), leaf([b, h, sk, d]), leaf([b, h, sk, e]));
+        let weights = Tensor::<4>::random([b, h, sq, e], Distribution::Normal(0.0, 1.0), &device);
+        let run = |f: fn(Tensor<4>, Tensor<4>, Tensor<4>, Option<Tensor<4>>, f64) -> Tensor<4>| {
+            let out = f(q.clone(), k.clone(), v.clone(), bias.clone(), 0.5);
+            let grads = (out.clone() * weights.clone()).sum().backward();
+            let grad = |t: &Tensor<4>| host(t.grad(&grads).unwrap());
+            (host(out), grad(&q), grad(&k), grad(&v))
+        };
+        let (fused, reference) = (run(attention), run(composed));
+        assert_close("out", fused.0, reference.0);
+        assert_close("dq", fused.1, reference.1);
+        assert_close("dk", fused.2, reference.2);
+        assert_close("dv", fused.3, reference.3);
+    }
+}
+
+#[test]
+fn a_query_that_may_see_nothing_gets_zero_from_the_kernel() {
+    // The composed softmax gives NaN here: zero shows the kernel ran.
+    let device = Device::flex().autodiff();
+    let q = Tensor::<4>::ones([1, 1, 2, 2], &device);
+    let v = Tensor::<4>::ones([1, 1, 3, 2], &device);
+    let bias = Tensor::<4>::from_data(
+        TensorData::new(
+            vec![f32::NEG_INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY, 0.0, 0.0, 0.0],
+            [1, 1, 2, 3],
+        ),
+        &device,
+    );
+    let out = host(attention(q, Tensor::ones([1, 1, 3, 2], &device), v, Some(bias), 1.0));
+    assert_eq!(out, [0.0, 0.0, 1.0, 1.0]);
+}
+
+#[test]
+fn the_fused_tanh_gelu_and_its_gradient_equal_burns() {
+    let device = Device::flex().autodiff();
+    let x = Tensor::<2>::random([7, 33], Distribution::Normal(0.0, 3.0), &device).require_grad();
+    let weights = Tensor::<2>::random([7, 33], Distribution::Normal(0.0, 1.0), &device);
+    let run = |f: fn(Tensor<2>) -> Tensor<2>| {
+        let y = f(x.clone());
+        let grads = (y.clone() * weights.clone()).sum().backward();
+        (host(y), host(x.grad(&grads).unwrap()))
+    };
+    let (fused, reference) = (run(gelu_tanh), run(burn::tensor::activation::gelu_approximate));
+    assert_close("gelu", fused.0, reference.0);
+    assert_close("gelu'", fused.1, reference.1);
+}
