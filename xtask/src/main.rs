@@ -2,7 +2,9 @@
 //!
 //! * `cargo xtask bench [-- CRITERION ARGS]`: runs every criterion benchmark of the workspace in
 //!   release mode, then prints one table of medians and throughputs read from criterion's
-//!   result files, so benchmark figures can be quoted from one run.
+//!   result files, so benchmark figures can be quoted from one run; then times the PyTorch twin
+//!   of each training step benchmarked (`scripts/vqvae_reference.py`, `scripts/stage_reference.py`,
+//!   run with `$PYTHON` or `python3`) and prints each backend's step as a ratio to it.
 //! * `cargo xtask demo`: the whole walk on the embedded default (`walk`), in release mode, each
 //!   step into its usual directory (`data/tiny`, `runs/vqvae`, `runs/vlm`, `runs/stage1`,
 //!   `runs/stage2`, `bundle`, `runs/eval-*`), then one summary; resumable, `--fresh` starts over.
@@ -167,8 +169,37 @@ struct BenchResult {
     throughput: String,
 }
 
-/// Criterion's id prefix of the VQ-VAE training step, one per CPU backend.
-const VQVAE_STEP: &str = "vqvae/train_step_batch8_";
+/// A benchmarked step with a PyTorch twin: criterion ids `{prefix}{backend}`, and the script
+/// (with its arguments) that times the same step in PyTorch and prints a JSON line with
+/// `median_ms_per_step`.
+struct Twin {
+    what: String,
+    prefix: String,
+    script: &'static str,
+    args: Vec<String>,
+}
+
+/// The VQ-VAE step (`vqvae_step` bench) and the stage steps (`stage_step` bench), each model and
+/// stage.
+fn twins() -> Vec<Twin> {
+    let mut twins = vec![Twin {
+        what: "VQ-VAE step".into(),
+        prefix: "vqvae/train_step_batch8_".into(),
+        script: "scripts/vqvae_reference.py",
+        args: vec!["bench".into()],
+    }];
+    for model in ["tiny", "2b_2layer"] {
+        for stage in ["1", "2"] {
+            twins.push(Twin {
+                what: format!("stage-{stage} step ({model})"),
+                prefix: format!("stage/train_step{stage}_{model}_"),
+                script: "scripts/stage_reference.py",
+                args: ["bench", "--model", model, "--stage", stage].map(String::from).into(),
+            });
+        }
+    }
+    twins
+}
 
 fn bench(args: &[String]) -> Result<()> {
     let started = std::time::SystemTime::now();
@@ -183,23 +214,26 @@ fn bench(args: &[String]) -> Result<()> {
     for row in &rows {
         println!("{:<60} {:>14} {:>20}", row.id, format_duration(row.median_ns), row.throughput);
     }
-    let steps: Vec<&BenchResult> = rows.iter().filter(|row| row.id.starts_with(VQVAE_STEP)).collect();
-    if !steps.is_empty() {
-        compare_with_pytorch(&steps)?;
+    for twin in twins() {
+        let steps: Vec<&BenchResult> = rows.iter().filter(|row| row.id.starts_with(&twin.prefix)).collect();
+        if !steps.is_empty() {
+            compare_with_pytorch(&twin, &steps)?;
+        }
     }
     Ok(())
 }
 
-/// Times the identical VQ-VAE step in PyTorch (`python3 scripts/vqvae_reference.py bench`, right
-/// after the Rust benchmarks) and prints each backend's step as a ratio to it; says why and skips
-/// it where python3 or torch is missing.
-fn compare_with_pytorch(steps: &[&BenchResult]) -> Result<()> {
-    let script = repo_root()?.join("scripts/vqvae_reference.py");
-    println!("\nthe same VQ-VAE step in PyTorch (python3 scripts/vqvae_reference.py bench):");
-    let output = match Command::new("python3").arg(&script).arg("bench").output() {
+/// Times `twin`'s step in PyTorch (right after the Rust benchmarks, with `$PYTHON` or `python3`)
+/// and prints each backend's step as a ratio to it; says why and skips it where Python or torch
+/// is missing.
+fn compare_with_pytorch(twin: &Twin, steps: &[&BenchResult]) -> Result<()> {
+    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+    let script = repo_root()?.join(twin.script);
+    println!("\nthe same {} in PyTorch ({python} {} {}):", twin.what, twin.script, twin.args.join(" "));
+    let output = match Command::new(&python).arg(&script).args(&twin.args).output() {
         Ok(output) => output,
         Err(e) => {
-            println!("  skipped: python3 cannot run ({e})");
+            println!("  skipped: {python} cannot run ({e})");
             return Ok(());
         }
     };
@@ -209,14 +243,14 @@ fn compare_with_pytorch(steps: &[&BenchResult]) -> Result<()> {
         return Ok(());
     }
     let stdout = String::from_utf8_lossy(&output.stdout);
-    let line = stdout.lines().last().context("vqvae_reference.py bench printed nothing")?;
-    let report: Value =
-        serde_json::from_str(line).with_context(|| format!("vqvae_reference.py bench: not JSON: {line}"))?;
+    let name = twin.script;
+    let line = stdout.lines().last().with_context(|| format!("{name} printed nothing"))?;
+    let report: Value = serde_json::from_str(line).with_context(|| format!("{name}: not JSON: {line}"))?;
     let pytorch_ms =
-        report["median_ms_per_step"].as_f64().context("vqvae_reference.py bench: no median_ms_per_step")?;
+        report["median_ms_per_step"].as_f64().with_context(|| format!("{name}: no median_ms_per_step"))?;
     println!("  pytorch {}: {}", report["torch"].as_str().unwrap_or("?"), format_duration(pytorch_ms * 1e6));
     for step in steps {
-        let backend = &step.id[VQVAE_STEP.len()..];
+        let backend = &step.id[twin.prefix.len()..];
         println!("  {backend}: {:.2}× PyTorch's step", step.median_ns / (pytorch_ms * 1e6));
     }
     Ok(())
