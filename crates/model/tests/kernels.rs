@@ -1,6 +1,7 @@
 //! The fused operations on flex, with autodiff, against the same functions composed of burn's
 //! operations: attention (`model::attention`; outputs and the gradients of `q`, `k` and `v`,
-//! with and without a mask broadcast over batch and heads) and the tanh GELU (`model::gelu`).
+//! with and without a mask broadcast over batch and heads), the tanh GELU (`model::gelu`) and
+//! LayerNorm and RMSNorm (`model::norm`).
 
 use burn::prelude::*;
 use burn::tensor::Distribution;
@@ -84,4 +85,44 @@ fn the_fused_tanh_gelu_and_its_gradient_equal_burns() {
     let (fused, reference) = (run(gelu_tanh), run(burn::tensor::activation::gelu_approximate));
     assert_close("gelu", fused.0, reference.0);
     assert_close("gelu'", fused.1, reference.1);
+}
+
+#[test]
+fn the_fused_norms_and_their_gradients_equal_the_composed_ones() {
+    use model::qwen3vl::layers::{LayerNorm, RmsNorm};
+    let device = Device::flex().autodiff();
+    let x = Tensor::<3>::random([3, 5, 16], Distribution::Normal(0.5, 2.0), &device).require_grad();
+    let weights = Tensor::<3>::random([3, 5, 16], Distribution::Normal(0.0, 1.0), &device);
+    let mut layer = LayerNorm::new(16, 1e-6, &device);
+    layer.weight =
+        burn::module::Param::from_tensor(Tensor::random([16], Distribution::Normal(1.0, 0.3), &device));
+    layer.bias =
+        burn::module::Param::from_tensor(Tensor::random([16], Distribution::Normal(0.0, 0.3), &device));
+    let mut rms = RmsNorm::new(16, 1e-6, &device);
+    rms.weight = layer.weight.clone();
+    let grads_of = |y: Tensor<3>, params: &[&Tensor<1>]| {
+        let grads = (y.clone() * weights.clone()).sum().backward();
+        let mut out = vec![host(y), host(x.grad(&grads).unwrap())];
+        out.extend(params.iter().map(|p| host(p.grad(&grads).unwrap())));
+        out
+    };
+    let (w, b) = (layer.weight.val(), layer.bias.val());
+    let fused = grads_of(layer.forward(x.clone()), &[&w, &b]);
+    let mean = x.clone().mean_dim(2);
+    let centred = x.clone() - mean;
+    let variance = centred.clone().square().mean_dim(2);
+    let composed = centred * variance.add_scalar(1e-6).sqrt().recip() * w.clone().unsqueeze::<3>()
+        + b.clone().unsqueeze::<3>();
+    for (name, (f, c)) in
+        ["y", "dx", "dγ", "dβ"].iter().zip(fused.into_iter().zip(grads_of(composed, &[&w, &b])))
+    {
+        assert_close(&format!("layer norm {name}"), f, c);
+    }
+    let w = rms.weight.val();
+    let fused = grads_of(rms.forward(x.clone()), &[&w]);
+    let variance = x.clone().square().mean_dim(2);
+    let composed = x.clone() * variance.add_scalar(1e-6).sqrt().recip() * w.clone().unsqueeze::<3>();
+    for (name, (f, c)) in ["y", "dx", "dγ"].iter().zip(fused.into_iter().zip(grads_of(composed, &[&w]))) {
+        assert_close(&format!("rms norm {name}"), f, c);
+    }
 }

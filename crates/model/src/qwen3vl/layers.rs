@@ -5,7 +5,8 @@ use burn::module::Param;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 
-/// `weight · x / sqrt(mean(x²) + eps)` over the last dimension (transformers' `Qwen3VLTextRMSNorm`).
+/// `weight · x / sqrt(mean(x²) + eps)` over the last dimension (transformers' `Qwen3VLTextRMSNorm`);
+/// one kernel on the CPU backends (`crate::norm`).
 #[derive(Module, Debug)]
 pub struct RmsNorm {
     pub weight: Param<Tensor<1>>,
@@ -19,12 +20,16 @@ impl RmsNorm {
     }
 
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        let variance = x.clone().square().mean_dim(D - 1);
-        x * variance.add_scalar(self.eps).sqrt().recip() * self.weight.val().unsqueeze::<D>()
+        let weight = self.weight.val();
+        crate::norm::norm(x, weight.clone(), None, self.eps, |x| {
+            let variance = x.clone().square().mean_dim(D - 1);
+            x * variance.add_scalar(self.eps).sqrt().recip() * weight.unsqueeze::<D>()
+        })
     }
 }
 
-/// `(x − mean) / sqrt(var + eps) · weight + bias` over the last dimension (`nn.LayerNorm`).
+/// `(x − mean) / sqrt(var + eps) · weight + bias` over the last dimension (`nn.LayerNorm`); one
+/// kernel on the CPU backends (`crate::norm`).
 #[derive(Module, Debug)]
 pub struct LayerNorm {
     pub weight: Param<Tensor<1>>,
@@ -43,11 +48,14 @@ impl LayerNorm {
     }
 
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        let mean = x.clone().mean_dim(D - 1);
-        let centred = x - mean;
-        let variance = centred.clone().square().mean_dim(D - 1);
-        centred * variance.add_scalar(self.eps).sqrt().recip() * self.weight.val().unsqueeze::<D>()
-            + self.bias.val().unsqueeze::<D>()
+        let (weight, bias) = (self.weight.val(), self.bias.val());
+        crate::norm::norm(x, weight.clone(), Some(bias.clone()), self.eps, |x| {
+            let mean = x.clone().mean_dim(D - 1);
+            let centred = x - mean;
+            let variance = centred.clone().square().mean_dim(D - 1);
+            centred * variance.add_scalar(self.eps).sqrt().recip() * weight.unsqueeze::<D>()
+                + bias.unsqueeze::<D>()
+        })
     }
 }
 

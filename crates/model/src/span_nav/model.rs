@@ -68,6 +68,17 @@ pub struct FrameTokens {
     pub grid: [usize; 2],
 }
 
+impl FrameTokens {
+    /// Rows `start..start + n` of these tokens (and of each DeepStack level) as a frame of `grid`.
+    fn rows(&self, start: usize, n: usize, grid: [usize; 2]) -> FrameTokens {
+        FrameTokens {
+            embeds: self.embeds.clone().narrow(0, start, n),
+            deepstack: self.deepstack.iter().map(|d| d.clone().narrow(0, start, n)).collect(),
+            grid,
+        }
+    }
+}
+
 /// A frame placed in a navigation row.
 #[derive(Debug, Clone)]
 pub struct MarkedFrame {
@@ -258,6 +269,18 @@ impl SpanNav {
     /// Encodes preprocessed images (one `[1, h, w]` grid each) in one vision pass: one
     /// `FrameTokens` per grid, visual by visual.
     pub fn encode_frames(&self, visuals: &[&Visual]) -> Result<Vec<Vec<FrameTokens>>, InputError> {
+        let pooled: Vec<Vec<bool>> = visuals.iter().map(|v| vec![false; v.grids.len()]).collect();
+        self.encode_pooled(visuals, &pooled)
+    }
+
+    /// [`Self::encode_frames`], with the frames marked in `pooled` (one flag per grid, visual by
+    /// visual: the history frames) pooled `p × p` (`history.pool`). Frames of one grid size are
+    /// pooled in one batched product.
+    pub fn encode_pooled(
+        &self,
+        visuals: &[&Visual],
+        pooled: &[Vec<bool>],
+    ) -> Result<Vec<Vec<FrameTokens>>, InputError> {
         let m = self.vlm.config.vision.spatial_merge_size;
         let grids: Vec<[usize; 3]> = visuals.iter().flat_map(|v| v.grids.iter().copied()).collect();
         if let Some(g) = grids.iter().find(|g| g[0] != 1) {
@@ -265,27 +288,58 @@ impl SpanNav {
                 "a navigation frame is one image: expected grid t = 1, got {g:?}"
             )));
         }
+        if pooled.len() != visuals.len() || pooled.iter().zip(visuals).any(|(p, v)| p.len() != v.grids.len())
+        {
+            return Err(InputError::new("one pooling flag per frame of every visual"));
+        }
         if grids.is_empty() {
             return Ok(visuals.iter().map(|_| Vec::new()).collect());
         }
         let pixels = Tensor::cat(visuals.iter().map(|v| v.pixel_values.clone()).collect(), 0);
         let out = self.vlm.model.visual.forward(pixels, &grids)?;
+        let full = FrameTokens { embeds: out.embeds, deepstack: out.deepstack, grid: [0, 0] };
+        // Pooled frames of one grid size, the first's when all frames share it: one product.
+        let merged: Vec<[usize; 2]> = grids.iter().map(|&[_, h, w]| [h / m, w / m]).collect();
+        let any_pooled = pooled.iter().flatten().any(|&p| p);
+        let shared = any_pooled && merged.iter().all(|g| *g == merged[0]);
+        let batch_pooled = shared.then(|| self.pool_all(&full, merged[0], merged.len()));
         let mut start = 0;
+        let mut frame = 0;
         let mut frames = Vec::with_capacity(visuals.len());
-        for v in visuals {
-            let mut views = Vec::with_capacity(v.grids.len());
-            for &[_, h, w] in &v.grids {
-                let n = (h / m) * (w / m);
-                views.push(FrameTokens {
-                    embeds: out.embeds.clone().narrow(0, start, n),
-                    deepstack: out.deepstack.iter().map(|d| d.clone().narrow(0, start, n)).collect(),
-                    grid: [h / m, w / m],
+        for flags in pooled {
+            let mut views = Vec::with_capacity(flags.len());
+            for &pool in flags {
+                let grid = merged[frame];
+                let n = grid[0] * grid[1];
+                let own = full.rows(start, n, grid);
+                views.push(match (&batch_pooled, pool) {
+                    (_, false) => own,
+                    (Some(all), true) => {
+                        let g = all.grid[0] * all.grid[1];
+                        all.rows(frame * g, g, all.grid)
+                    }
+                    (None, true) => self.pool(&own),
                 });
                 start += n;
+                frame += 1;
             }
             frames.push(views);
         }
         Ok(frames)
+    }
+
+    /// `count` frames of one `grid`, their tokens consecutive in `all`, each pooled `p × p`:
+    /// the pooled tokens consecutive, frame by frame.
+    fn pool_all(&self, all: &FrameTokens, [h, w]: [usize; 2], count: usize) -> FrameTokens {
+        let (values, grid) = pool_matrix(h, w, self.config.history.pool);
+        let device = all.embeds.device();
+        let g = grid[0] * grid[1];
+        let matrix = Tensor::<3>::from_data(TensorData::new(values, [1, g, h * w]), &device);
+        let pool = |t: &Tensor<2>| {
+            let hidden = t.dims()[1];
+            matrix.clone().matmul(t.clone().reshape([count, h * w, hidden])).reshape([count * g, hidden])
+        };
+        FrameTokens { embeds: pool(&all.embeds), deepstack: all.deepstack.iter().map(pool).collect(), grid }
     }
 
     /// A history frame's tokens: `p × p` average pooling of the grid (`history.pool`).

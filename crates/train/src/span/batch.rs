@@ -193,11 +193,13 @@ impl Inputs<'_> {
 }
 
 /// A navigation micro-batch on `device`: every row's frames through the vision encoder in one
-/// pass, history frames pooled, labels as tensors. `grid` is the occupancy grid's `[Z, X, Y]`.
+/// pass, history frames pooled (in one product), labels as tensors. `grid` is the occupancy grid's `[Z, X, Y]`.
 pub fn nav_batch(model: &SpanNav, host: HostNav, [z, x, y]: [usize; 3], device: &Device) -> Result<NavBatch> {
     let views = model.config.views;
     let visuals: Vec<Visual> = host.pixels.iter().map(|p| p.to_visual(device)).collect();
-    let encoded = model.encode_frames(&visuals.iter().collect::<Vec<_>>())?;
+    let history: Vec<Vec<bool>> =
+        host.ages.iter().map(|ages| ages.iter().map(|&a| a > 0).collect()).collect();
+    let encoded = model.encode_pooled(&visuals.iter().collect::<Vec<_>>(), &history)?;
     let b = host.texts.len();
     let inputs = encoded
         .into_iter()
@@ -205,13 +207,10 @@ pub fn nav_batch(model: &SpanNav, host: HostNav, [z, x, y]: [usize; 3], device: 
         .zip(host.texts)
         .map(|((tokens, ages), (prefix, suffix))| {
             let frames = tokens
-                .iter()
+                .into_iter()
                 .zip(ages)
                 .enumerate()
-                .map(|(k, (t, age))| {
-                    let tokens = if age > 0 { model.pool(t) } else { t.clone() };
-                    MarkedFrame { tokens, view: k % views, age }
-                })
+                .map(|(k, (tokens, age))| MarkedFrame { tokens, view: k % views, age })
                 .collect();
             NavInput { prefix, frames, suffix }
         })
