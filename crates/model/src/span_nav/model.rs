@@ -616,10 +616,26 @@ impl SpanNav {
                 vq_loss: None,
             });
         };
-        // The target is a constant: encoded without autodiff. A detached encode would leave an
-        // unreachable graph that burn never frees (tracel-ai/burn#4970) whenever the encoder is
-        // not also used on a path to the loss (w/o CoT): memory and step time then grew each step.
-        let z_target = occupancy.map(|o| spatial.occ.encoder.valid().forward(o.grids.clone().inner()));
+        // Teacher forcing's `Enc(O_GT)`, which the action reads (with CoT).
+        let teacher = match (&forcing, self.config.cot) {
+            (Forcing::Teacher, true) => {
+                let Some(o) = occupancy.filter(|o| o.rows.len() == b) else {
+                    return Err(InputError::new(
+                        "teacher forcing needs ground-truth occupancy for every row",
+                    ));
+                };
+                Some(spatial.occ.encode(o.grids.clone()))
+            }
+            _ => None,
+        };
+        // The target is a constant. In teacher forcing it is the action's `Enc(O_GT)` detached,
+        // the same values without a second encoder pass; otherwise it is encoded without autodiff:
+        // a detached encode whose graph reaches no loss would never be freed by burn
+        // (tracel-ai/burn#4970; w/o CoT), and memory and step time would grow each step.
+        let z_target = match &teacher {
+            Some(z) => Some(z.clone().detach()),
+            None => occupancy.map(|o| spatial.occ.encoder.valid().forward(o.grids.clone().inner())),
+        };
         let query_start = e.layout.columns(|s| matches!(s, Slot::SpatialQuery(_)))[0];
         if !self.config.cot {
             let h = self.run(&e, 0..s, None, None);
@@ -640,12 +656,7 @@ impl SpanNav {
             Forcing::Student => None,
             Forcing::Latent(z) => Some(*z),
             Forcing::Teacher => {
-                let Some(o) = occupancy.filter(|o| o.rows.len() == b) else {
-                    return Err(InputError::new(
-                        "teacher forcing needs ground-truth occupancy for every row",
-                    ));
-                };
-                let z = spatial.occ.encode(o.grids.clone());
+                let z = teacher.expect("encoded above, with CoT");
                 Some(match self.config.spatial {
                     SpatialMode::Continuous => z,
                     SpatialMode::Discrete => spatial.occ.quantize(z).z_q,
