@@ -98,6 +98,7 @@ fn occupancy(rows: Vec<usize>, seed: u64, device: &Device) -> Occupancy {
 }
 
 fn max_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
+    assert_eq!(a.dims(), b.dims(), "compared tensors of different shapes");
     to_host(a).iter().zip(to_host(b)).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 

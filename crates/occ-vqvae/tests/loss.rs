@@ -43,7 +43,9 @@ fn lovasz_grad_matches_the_spec() {
     let v = &vectors()["lovasz"]["grad_example"];
     let got =
         lovasz_grad(tensor1(&floats(&v["gt_sorted"]), &device())).into_data().try_to_vec::<f32>().unwrap();
-    for (g, w) in got.iter().zip(floats(&v["grad"])) {
+    let want = floats(&v["grad"]);
+    assert_eq!(got.len(), want.len(), "gradient length");
+    for (g, w) in got.iter().zip(want) {
         assert!((g - w).abs() < 1e-6, "{got:?}");
     }
 }
@@ -168,7 +170,9 @@ fn losses_and_gradients_match_the_pytorch_reference() {
             let want = case[key].as_f64().unwrap() as f32;
             assert!((got - want).abs() <= 1e-6 * want.abs().max(1.0), "{name} {key}: {got} vs {want}");
             let grad = logits.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
-            for (i, (g, w)) in grad.iter().zip(floats(&case[&format!("{key}_grad")])).enumerate() {
+            let want = floats(&case[&format!("{key}_grad")]);
+            assert_eq!(grad.len(), want.len(), "{name} {key}: gradient length");
+            for (i, (g, w)) in grad.iter().zip(want).enumerate() {
                 assert!((g - w).abs() <= 1e-6, "{name} {key} gradient {i}: {g} vs {w}");
             }
         }

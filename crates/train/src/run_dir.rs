@@ -23,6 +23,8 @@ pub const REPORT_FILE: &str = "report.json";
 /// A SPAN-Nav stage's or world pretraining's weights (burn's format), in a checkpoint and, for the
 /// stages, the final weights in the run directory.
 pub const MODEL_FILE: &str = "model.bpk";
+/// A VQ-VAE run's final weights (safetensors), which stage 1 starts from (`stage1.vqvae_from`).
+pub const VQVAE_WEIGHTS_FILE: &str = "model.safetensors";
 /// The optimizer's state in a checkpoint.
 pub const OPTIMIZER_FILE: &str = "optimizer.bpk";
 /// The loss curves of a run (`train::plot`).

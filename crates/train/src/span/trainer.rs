@@ -187,7 +187,7 @@ fn check_stage(
     let val = Corpus::load(&dataset, "val", false, &sc.no_occupancy_tasks)?;
     if !args.resume {
         if args.stage == StageKind::One && config.stage1.ed_init && config.span_nav.occupancy {
-            let weights = config.stage1.vqvae_from.join(crate::vqvae::trainer::WEIGHTS_FILE);
+            let weights = config.stage1.vqvae_from.join(crate::run_dir::VQVAE_WEIGHTS_FILE);
             if !weights.is_file() {
                 bail!(
                     "{}: key `stage1.vqvae_from`: {} does not exist; run `train vqvae` first or set \
@@ -256,7 +256,7 @@ fn build(
             && config.stage1.ed_init
             && let Some(spatial) = model.spatial.as_mut()
         {
-            let path = config.stage1.vqvae_from.join(crate::vqvae::trainer::WEIGHTS_FILE);
+            let path = config.stage1.vqvae_from.join(crate::run_dir::VQVAE_WEIGHTS_FILE);
             let mut store = SafetensorsStore::from_file(&path);
             let result = spatial.occ.load_from(&mut store).map_err(|e| {
                 anyhow::anyhow!("{}: cannot load the VQ-VAE (ED initialisation): {e}", path.display())

@@ -22,11 +22,9 @@ use crate::checkpoint::TrainState;
 use crate::clip::clip_global_norm;
 use crate::config::TrainConfig;
 use crate::progress::step_bar;
-use crate::run_dir::{MetricsLog, RunDir};
+use crate::run_dir::{MetricsLog, RunDir, VQVAE_WEIGHTS_FILE};
 use crate::setup::{Setup, check_grid, open_dataset, setup};
 
-/// The final weights in the run directory, for the stages that start from the VQ-VAE.
-pub const WEIGHTS_FILE: &str = "model.safetensors";
 const MODEL_CHECKPOINT: &str = "model.bpk";
 const OPTIMIZER_CHECKPOINT: &str = "optimizer.bpk";
 /// Code choices since the last dead-code re-initialisation, so a resumed run re-initialises
@@ -339,7 +337,7 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
             e
         }
     };
-    let weights = run.root().join(WEIGHTS_FILE);
+    let weights = run.root().join(VQVAE_WEIGHTS_FILE);
     let trained = pretrainer.model.valid();
     data::durable::write_with(&weights, |tmp| {
         trained

@@ -49,7 +49,7 @@ use crate::window::{Summary, Window, save_checkpoint};
 
 /// The pretrained VLM's files in the run directory (an HF Qwen3-VL directory).
 pub const HF_CONFIG_FILE: &str = "config.json";
-pub const HF_WEIGHTS_FILE: &str = "model.safetensors";
+pub use model::qwen3vl::load::WEIGHTS_FILE as HF_WEIGHTS_FILE;
 
 /// What `train vlm-pretrain` was asked to do.
 #[derive(Debug, Clone)]
