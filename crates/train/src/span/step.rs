@@ -24,8 +24,8 @@ use crate::param_groups::{ModuleVisit, split_off};
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StepParts {
-    /// Reading rows: frames decoded and patchified, prompts tokenised, labels read. With
-    /// prefetching this runs on its own thread, beside the other parts.
+    /// Reading rows: frames decoded and patchified, prompts tokenised, labels read. The trainer
+    /// does this on its prefetch thread (`super::prefetch`), beside the other parts.
     pub data: f64,
     /// The trainer waiting for a prefetched step.
     pub wait: f64,
@@ -41,7 +41,7 @@ pub struct StepParts {
 }
 
 impl StepParts {
-    /// The seconds on the trainer's thread (`data` runs there only without prefetching).
+    /// The seconds on the training thread: every part but `data`.
     pub fn trainer(&self) -> f64 {
         self.wait + self.vision + self.forward + self.loss + self.backward + self.optimizer
     }
