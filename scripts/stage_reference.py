@@ -5,9 +5,11 @@
 
 `bench` builds SPAN-Nav with random weights, trains `--steps` optimizer steps (after `--warmup`)
 on random inputs of the shapes `cargo bench -p train --bench stage_step` reads from its world,
-and prints one JSON line with the median milliseconds per step (progress goes to stderr). Values
-do not match the Rust model's; the computation does (layer shapes, token counts, losses,
-optimizer), so the Rust step can be given as a ratio to this one. float32, CPU.
+and prints one JSON line with the median milliseconds per step and `gflop_per_step`, the matrix
+products and convolutions of one step's forward and backward by torch's `FlopCounterMode`
+(progress goes to stderr). Values do not match the Rust model's; the computation does (layer
+shapes, token counts, losses, optimizer), so the Rust step can be given as a ratio to this one.
+float32, CPU.
 
 The VLM is transformers' `Qwen3VLForConditionalGeneration` (our port, crates/model/src/qwen3vl,
 has its shapes): its vision tower (`model.visual`), text model (`model.language_model`, called on
@@ -61,6 +63,7 @@ import time
 import tomllib
 
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 import torch.nn as nn
 import torch.nn.functional as F
 from transformers import Qwen3VLConfig, Qwen3VLForConditionalGeneration
@@ -422,6 +425,11 @@ def bench(args):
         [{"params": backbone, "lr": run["optim"]["lr"]}, {"params": model.head_parameters(), "lr": run["head_lr"]}],
         weight_decay=run["optim"]["weight_decay"])
     nav, qa = inputs(vlm, config, args, *MODELS[args.model][4:])
+    # One step under torch's FLOP counter first: the matrix products and convolutions of the
+    # forward and backward passes (element-wise work and the optimizer are not counted).
+    with FlopCounterMode(display=False) as counter:
+        train_step(model, optimizer, args.stage, nav, qa, run["optim"]["grad_clip"])
+    flops = counter.get_total_flops()
     times = []
     for i in range(args.warmup + args.steps):
         start = time.perf_counter()
@@ -434,7 +442,8 @@ def bench(args):
     print(json.dumps({"framework": "pytorch", "torch": torch.__version__, "model": args.model, "stage": args.stage,
                       "attn": args.attn, "threads": torch.get_num_threads(),
                       "median_ms_per_step": round(1000 * statistics.median(times), 1),
-                      "min_ms_per_step": round(1000 * min(times), 1), "steps": args.steps}))
+                      "min_ms_per_step": round(1000 * min(times), 1), "steps": args.steps,
+                      "gflop_per_step": round(flops / 1e9, 2)}))
 
 
 if __name__ == "__main__":
