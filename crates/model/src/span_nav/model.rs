@@ -344,15 +344,7 @@ impl SpanNav {
 
     /// A history frame's tokens: `p × p` average pooling of the grid (`history.pool`).
     pub fn pool(&self, frame: &FrameTokens) -> FrameTokens {
-        let [h, w] = frame.grid;
-        let (values, grid) = pool_matrix(h, w, self.config.history.pool);
-        let device = frame.embeds.device();
-        let matrix = Tensor::<2>::from_data(TensorData::new(values, [grid[0] * grid[1], h * w]), &device);
-        FrameTokens {
-            embeds: matrix.clone().matmul(frame.embeds.clone()),
-            deepstack: frame.deepstack.iter().map(|d| matrix.clone().matmul(d.clone())).collect(),
-            grid,
-        }
+        self.pool_all(frame, frame.grid, 1)
     }
 
     /// The navigation rows' tails, by variant.
