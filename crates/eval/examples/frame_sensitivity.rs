@@ -17,7 +17,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use data::dataset::Dataset;
-use eval::open_loop::{Waypoints, act_loss, labels, plan_recorded, plan_with_frames, split_records};
+use eval::open_loop::{
+    StepPlan, Waypoints, act_loss, labels, plan_recorded, plan_with_frames, split_records,
+};
 use image::{Rgb, RgbImage};
 use model::span_nav::load_bundle;
 
@@ -32,6 +34,11 @@ struct Sums {
 }
 
 /// Mean distance in metres between matching waypoints of two plans.
+/// The plans' waypoints, without their stop decisions.
+fn waypoints(plans: Vec<StepPlan>) -> Vec<Waypoints> {
+    plans.into_iter().map(|p| p.waypoints).collect()
+}
+
 fn moved(a: &Waypoints, b: &Waypoints) -> f64 {
     a.iter().zip(b).map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1])).sum::<f64>() / a.len() as f64
 }
@@ -60,11 +67,11 @@ fn main() -> Result<()> {
     let mut by_task: BTreeMap<&'static str, Sums> = BTreeMap::new();
     for (k, episode) in episodes.iter().enumerate() {
         let other = &episodes[(k + 1) % episodes.len()];
-        let recorded = plan_recorded(&loaded, &data, episode)?;
-        let swapped = plan_with_frames(&loaded, episode, |i, _| {
+        let recorded = waypoints(plan_recorded(&loaded, &data, episode)?);
+        let swapped = waypoints(plan_with_frames(&loaded, episode, |i, _| {
             Ok(data.load_step_frames(&other.steps[i % other.steps.len()])?)
-        })?;
-        let grey = plan_with_frames(&loaded, episode, |_, _| Ok(grey.clone()))?;
+        })?);
+        let grey = waypoints(plan_with_frames(&loaded, episode, |_, _| Ok(grey.clone()))?);
         let labels = labels(episode);
         if let Some(label) = labels.iter().find(|l| l.len() != recorded[0].len()) {
             bail!(

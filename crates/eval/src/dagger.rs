@@ -190,7 +190,7 @@ fn dagger_episode(
         let frames: Vec<RgbImage> = rendered.iter().map(|f| f.rgb.clone()).collect();
         let observation = sim.observation(&frames, episode.goal);
         let (mut label, outcome) = expert.plan_run(&observation)?;
-        let label_stops = stops(&label, config, episode, plan + 1)?;
+        let label_stops = stops(&label, None, config, episode, plan + 1)?;
         if label_stops && outcome != Outcome::Reached {
             // Pressed against an obstacle: the recovery leads away, unless the learner has
             // stayed here for `MAX_CONTACT_STEPS` plans already.
@@ -210,7 +210,7 @@ fn dagger_episode(
             contact_in_a_row = 0;
             stop_labels += usize::from(label_stops);
         }
-        let planned = learner.plan(&observation)?.trajectory;
+        let learned = learner.plan(&observation)?;
         let persons = sim.persons();
         let occupancy = crop_occupancy(&prepared.world, &sim.pose, &data.grid, &persons);
         steps.push(StepRecord {
@@ -230,8 +230,12 @@ fn dagger_episode(
             occupancy: Some(writer.add_occupancy(&occupancy)?),
             pedestrians: pedestrian_records(&persons),
         });
-        let executed = if executes_expert.chance(expert_share) { &label } else { &planned };
-        if stops(executed, config, episode, plan + 1)? {
+        let (executed, decided) = if executes_expert.chance(expert_share) {
+            (&label, None)
+        } else {
+            (&learned.trajectory, learned.stop)
+        };
+        if stops(executed, decided, config, episode, plan + 1)? {
             stopped = true;
             break;
         }

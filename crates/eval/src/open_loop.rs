@@ -5,7 +5,8 @@
 //! of the split's mean label trajectory, which is what a policy that ignores its inputs can at
 //! best achieve: a model whose plans do not depend on what it sees scores no better than that.
 //! Scores are means over steps, for the whole split and per task. Beside them stand the stop
-//! decisions: the closed loop's stop rule ([`plan_stops`]) applied to each plan and its label, so
+//! decisions: the closed loop's stop rule ([`plan_stops`]) applied to each label, and to each plan
+//! (or the model's own stop output, `action_head.stop`, where it has one), so
 //! that a policy that never stops where the labels do (it hovers at the goal) or stops where they
 //! do not (at the first plan of an instruction it cannot read) shows it here.
 
@@ -22,6 +23,20 @@ use crate::closed_loop::policy::episode_seed;
 
 /// A plan or a label: `(x, y, θ)` per waypoint in the robot frame.
 pub type Waypoints = Vec<[f64; 3]>;
+
+/// A policy's plan at a recorded step, with its own stop decision where it has one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepPlan {
+    pub waypoints: Waypoints,
+    /// `None`: the stop rule on the plan's length decides.
+    pub stop: Option<bool>,
+}
+
+impl From<Waypoints> for StepPlan {
+    fn from(waypoints: Waypoints) -> Self {
+        Self { waypoints, stop: None }
+    }
+}
 
 /// `L_act` of one plan: `‖plan − label‖²` summed over `(x, y, θ)`, averaged over the waypoints.
 pub fn act_loss(plan: &[[f64; 3]], label: &[[f64; 3]]) -> f64 {
@@ -103,13 +118,13 @@ pub struct OpenLoopReport {
 }
 
 /// Scores `plan_episode` (one plan per recorded step of the episode it is given) on `episodes`,
-/// the records of split `split`; a plan or label stops when its last waypoint lies within
-/// `stop_distance` metres of the robot.
-pub fn score(
+/// the records of split `split`; a label stops when its last waypoint lies within
+/// `stop_distance` metres of the robot, and so does a plan without its own stop decision.
+pub fn score<P: Into<StepPlan>>(
     split: &str,
     episodes: &[EpisodeRecord],
     stop_distance: f64,
-    mut plan_episode: impl FnMut(&EpisodeRecord) -> Result<Vec<Waypoints>>,
+    mut plan_episode: impl FnMut(&EpisodeRecord) -> Result<Vec<P>>,
 ) -> Result<OpenLoopReport> {
     if episodes.is_empty() {
         bail!("split {split:?} has no episodes to score");
@@ -118,22 +133,23 @@ pub fn score(
     let mean = mean_trajectory(&per_episode.iter().flatten().collect::<Vec<_>>());
     let (mut all, mut by_task) = (OpenLoopScore::default(), BTreeMap::<String, OpenLoopScore>::new());
     for (episode, labels) in episodes.iter().zip(&per_episode) {
-        let plans = plan_episode(episode)?;
+        let plans: Vec<StepPlan> = plan_episode(episode)?.into_iter().map(Into::into).collect();
         if plans.len() != labels.len() {
             bail!("episode {}: {} plans for {} steps", episode.episode_id, plans.len(), labels.len());
         }
         let task = by_task.entry(episode.task.name().to_owned()).or_default();
         for (step, (plan, label)) in plans.iter().zip(labels).enumerate() {
-            if plan.len() != label.len() {
+            if plan.waypoints.len() != label.len() {
                 bail!(
                     "episode {} step {step}: a plan of {} waypoints for a label of {}",
                     episode.episode_id,
-                    plan.len(),
+                    plan.waypoints.len(),
                     label.len()
                 );
             }
-            let (planned, baseline) = (act_loss(plan, label), act_loss(&mean, label));
-            let (label_stops, plan_stops) = (stops(label, stop_distance), stops(plan, stop_distance));
+            let (planned, baseline) = (act_loss(&plan.waypoints, label), act_loss(&mean, label));
+            let label_stops = stops(label, stop_distance);
+            let plan_stops = plan.stop.unwrap_or_else(|| stops(&plan.waypoints, stop_distance));
             all.add(planned, baseline, label_stops, plan_stops);
             task.add(planned, baseline, label_stops, plan_stops);
         }
@@ -156,7 +172,7 @@ pub fn split_records(dataset: &Dataset, split: &str, limit: Option<usize>) -> Re
 
 /// SPAN-Nav's plans for a recorded episode: one planner session (the training prompt) fed the
 /// recorded frames of `dataset`, with the goal restated from each step's pose as in training.
-pub fn plan_recorded(bundle: &Bundle, dataset: &Dataset, episode: &EpisodeRecord) -> Result<Vec<Waypoints>> {
+pub fn plan_recorded(bundle: &Bundle, dataset: &Dataset, episode: &EpisodeRecord) -> Result<Vec<StepPlan>> {
     plan_with_frames(bundle, episode, |_, step| Ok(dataset.load_step_frames(step)?))
 }
 
@@ -166,7 +182,7 @@ pub fn plan_with_frames(
     bundle: &Bundle,
     episode: &EpisodeRecord,
     mut frames: impl FnMut(usize, &StepRecord) -> Result<Vec<RgbImage>>,
-) -> Result<Vec<Waypoints>> {
+) -> Result<Vec<StepPlan>> {
     let prefix = bundle.tokenizer.encode(&nav_prefix(&episode.instruction))?;
     let mut session = PlannerSession::new(&bundle.model, prefix, episode_seed(&episode.episode_id));
     let mut plans = Vec::with_capacity(episode.steps.len());
@@ -176,7 +192,10 @@ pub fn plan_with_frames(
         let plan = session
             .step_images(&frames, &bundle.tokenizer.encode(&suffix)?, &bundle.processor)
             .with_context(|| format!("episode {} step {index}", episode.episode_id))?;
-        plans.push(plan.trajectory.iter().map(|w| w.map(f64::from)).collect());
+        plans.push(StepPlan {
+            waypoints: plan.trajectory.iter().map(|w| w.map(f64::from)).collect(),
+            stop: plan.stop_probability.map(|p| p > 0.5),
+        });
     }
     Ok(plans)
 }

@@ -9,9 +9,10 @@ use std::path::Path;
 use data::config::load_toml;
 use data::dataset::TaskKind;
 use data::generate::DataConfig;
+use data::generate::PreparedScene;
 use eval::closed_loop::{
-    ClosedLoopConfig, ClosedLoopRecord, EvalScene, GoStraight, PlanShape, Policy, Privileged, RunSpec,
-    SpanNavPolicy, open_run, report, run_episodes, split_episodes,
+    ClosedLoopConfig, ClosedLoopRecord, EvalEpisode, EvalScene, GoStraight, Observation, PlanShape, Planned,
+    Policy, Privileged, RunSpec, SpanNavPolicy, open_run, report, run_episodes, split_episodes,
 };
 
 fn setup(limit: Option<usize>) -> (ClosedLoopConfig, DataConfig, Vec<EvalScene>) {
@@ -106,6 +107,42 @@ fn the_fair_go_straight_is_goal_blind_on_vln_only() {
             assert_eq!(f.end, o.end);
         }
     }
+}
+
+/// Going straight at the goal, with a stop decision of its own that is always `stop`.
+struct Decides {
+    inner: GoStraight,
+    stop: bool,
+}
+
+impl Policy for Decides {
+    fn name(&self) -> &'static str {
+        "decides"
+    }
+    fn needs_frames(&self) -> bool {
+        false
+    }
+    fn begin(&mut self, episode: &EvalEpisode, scene: &PreparedScene) -> anyhow::Result<()> {
+        self.inner.begin(episode, scene)
+    }
+    fn plan(&mut self, observation: &Observation) -> anyhow::Result<Planned> {
+        Ok(Planned { stop: Some(self.stop), ..self.inner.plan(observation)? })
+    }
+}
+
+#[test]
+fn a_policys_own_stop_decision_replaces_the_rule_on_the_plans_length() {
+    let (config, data, scenes) = setup(None);
+    let tmp = tempfile::tempdir().unwrap();
+    let rule =
+        evaluate(&mut GoStraight::oracle(shape(&data)), &scenes, &data, &config, &tmp.path().join("rule"));
+    assert!(rule.iter().any(|r| r.end == "stop"), "going straight at the goal stops on it");
+    let mut never = Decides { inner: GoStraight::oracle(shape(&data)), stop: false };
+    let never = evaluate(&mut never, &scenes, &data, &config, &tmp.path().join("never"));
+    assert!(never.iter().all(|r| r.end == "step_limit"), "its plans end on the goal, yet it never stops");
+    let mut at_once = Decides { inner: GoStraight::oracle(shape(&data)), stop: true };
+    let at_once = evaluate(&mut at_once, &scenes, &data, &config, &tmp.path().join("at-once"));
+    assert!(at_once.iter().all(|r| r.end == "stop" && r.plans == 1), "plans of 2 m that stop at once");
 }
 
 fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {

@@ -248,7 +248,7 @@ fn no_expert_motion(
     config: &ClosedLoopConfig,
 ) -> bool {
     let (label, outcome) = expert.plan_run(&sim.observation(&[], episode.goal)).unwrap();
-    stops(&label, config, episode, 1).unwrap() && outcome != Outcome::Reached
+    stops(&label, None, config, episode, 1).unwrap() && outcome != Outcome::Reached
 }
 
 #[test]
@@ -290,7 +290,7 @@ fn against_a_wall_the_route_label_leads_away_where_the_expert_has_no_motion() {
             let mut freed = false;
             for _ in 0..MAX_CONTACT_STEPS {
                 let route = route_label(&sim, &data, episode.goal).unwrap().expect("a route");
-                assert!(!stops(&route, &config, episode, 1).unwrap(), "{route:?}");
+                assert!(!stops(&route, None, &config, episode, 1).unwrap(), "{route:?}");
                 sim.follow(
                     &route.to_world(&sim.pose),
                     data.record_every,

@@ -10,7 +10,7 @@ use std::path::Path;
 use data::dataset::{Dataset, EpisodeRecord};
 use data::generate::{DataConfig, generate};
 use eval::closed_loop::ClosedLoopConfig;
-use eval::open_loop::{OpenLoopReport, Waypoints, labels, plan_recorded, score};
+use eval::open_loop::{OpenLoopReport, StepPlan, Waypoints, labels, plan_recorded, score};
 
 /// The micro world with 3 scenes of 2 episodes (one validation scene), generated into `dir`.
 fn micro(dir: &Path) -> (DataConfig, Dataset, Vec<EpisodeRecord>) {
@@ -98,6 +98,18 @@ fn stop_decisions_are_counted_against_the_labels() {
     let ahead = score("val", &val, STOP, |e| Ok(vec![vec![[1.0, 0.0, 0.0]; m]; e.steps.len()])).unwrap();
     assert_eq!((ahead.all.stops_at_stop_labels, ahead.all.stops_elsewhere), (0, 0));
     assert_eq!(ahead.all.stop_recall(), 0.0);
+    // A plan's own stop decision replaces the rule: standing still without stopping, and moving
+    // on while deciding to stop.
+    let plans = |waypoints: [f64; 3], stop| {
+        move |e: &EpisodeRecord| {
+            Ok(vec![StepPlan { waypoints: vec![waypoints; m], stop: Some(stop) }; e.steps.len()])
+        }
+    };
+    let waits = score("val", &val, STOP, plans([0.0; 3], false)).unwrap();
+    assert_eq!((waits.all.stops_at_stop_labels, waits.all.stops_elsewhere), (0, 0));
+    let decides = score("val", &val, STOP, plans([1.0, 0.0, 0.0], true)).unwrap();
+    assert_eq!(decides.all.stops_elsewhere, all.len() - stop_labels);
+    assert_eq!(decides.all.stop_recall(), 1.0);
 }
 
 #[test]

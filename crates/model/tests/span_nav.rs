@@ -169,6 +169,7 @@ fn student_forcing_on_the_kv_cache_equals_a_full_forward() {
         let mut c = config();
         c.spatial = spatial;
         c.spatial_tokens = 4;
+        c.action_head.stop = true;
         let model = build(&c, &device);
         let student = run(&model, Forcing::Student, None, &device);
         let z_out = student.z_out.clone().unwrap();
@@ -179,6 +180,8 @@ fn student_forcing_on_the_kv_cache_equals_a_full_forward() {
         let full = run(&model, Forcing::Latent(Box::new(z_in)), None, &device);
         let d = max_diff(student.trajectory, full.trajectory);
         assert!(d < 1e-5, "{spatial:?}: cached continuation vs full forward differ by {d}");
+        let d = max_diff(student.stop_logits.unwrap(), full.stop_logits.unwrap());
+        assert!(d < 1e-5, "{spatial:?}: the stop logits differ by {d}");
         assert!(max_diff(student.z_out.unwrap(), full.z_out.unwrap()) < 1e-6);
     }
 }
@@ -314,6 +317,7 @@ fn the_planner_session_keeps_history_and_replays_deterministically() {
         assert_eq!(pa.trajectory, pb.trajectory);
         assert_eq!(pa.trajectory.len(), 4);
         assert_eq!(pa.occupancy_logits.as_ref().unwrap().dims(), [4, 16, 12]);
+        assert_eq!(pa.stop_probability, None, "the paper's head has no stop output");
     }
     // The history matters: the same last frame after different histories plans differently.
     let mut other = PlannerSession::new(&model, vec![1, 2], 9);
@@ -328,6 +332,19 @@ fn the_planner_session_keeps_history_and_replays_deterministically() {
         (0..4).map(|k| restated.step(&images(2, k as f64, &device), &[3, 5]).unwrap()).collect();
     assert_eq!(plans[0].trajectory.len(), 4);
     assert_ne!(plans[3].trajectory, a[3].trajectory);
+    // A head with a stop output gives the probability that the plan is a stop: the sigmoid of
+    // the forward's logit for the same input.
+    let mut c = config();
+    c.action_head.stop = true;
+    let stopping = build(&c, &device);
+    let plan = PlannerSession::new(&stopping, vec![1, 2], 9).step(&images(2, 0.0, &device), &[3]).unwrap();
+    let views = stopping.encode_frames(&[&images(2, 0.0, &device)]).unwrap().remove(0);
+    let frames =
+        views.into_iter().enumerate().map(|(view, tokens)| MarkedFrame { tokens, view, age: 0 }).collect();
+    let input = NavInput { prefix: vec![1, 2], frames, suffix: vec![3] };
+    let logit = to_host(stopping.forward(&[input], None, Forcing::Student).unwrap().stop_logits.unwrap())[0];
+    let p = plan.stop_probability.expect("a stop output");
+    assert!((p - 1.0 / (1.0 + (-logit).exp())).abs() < 1e-6, "{p} against the logit {logit}");
     let err = PlannerSession::new(&model, vec![1], 0).step(&images(1, 0.0, &device), &[]).unwrap_err();
     assert!(err.0.contains("one image per camera"), "{err}");
 }

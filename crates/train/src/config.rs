@@ -102,11 +102,13 @@ pub struct StageLossWeights {
     /// the other modes' mean error beside the closest mode's in `L_act` (relaxed winner-takes-all;
     /// 0 trains only the closest mode).
     pub other_modes: f64,
+    /// `L_stop`, with a stop output (`action_head.stop`).
+    pub stop: f64,
 }
 
 impl Default for StageLossWeights {
     fn default() -> Self {
-        Self { occ: 1.0, latent: 1.0, act: 1.0, qa: 1.0, vq: 1.0, other_modes: 0.0 }
+        Self { occ: 1.0, latent: 1.0, act: 1.0, qa: 1.0, vq: 1.0, other_modes: 0.0, stop: 1.0 }
     }
 }
 
@@ -372,6 +374,7 @@ impl Validate for StageRun {
             ("loss.qa", l.qa),
             ("loss.vq", l.vq),
             ("loss.other_modes", l.other_modes),
+            ("loss.stop", l.stop),
         ])?;
         if l.other_modes >= 1.0 {
             return Err(Invalid::new(

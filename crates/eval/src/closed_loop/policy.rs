@@ -36,6 +36,9 @@ pub struct Planned {
     pub trajectory: Trajectory,
     /// The occupancy the policy predicts around the robot (policies with an occupancy head).
     pub occupancy: Option<OccupancyGrid>,
+    /// The policy's own stop decision (a model with a stop output); `None`: the closed loop's
+    /// rule on the plan's length decides.
+    pub stop: Option<bool>,
 }
 
 pub trait Policy {
@@ -123,7 +126,7 @@ impl Policy for GoStraight {
                 Waypoint { x: s * bearing.cos(), y: s * bearing.sin(), theta: bearing }
             })
             .collect();
-        Ok(Planned { trajectory: Trajectory { waypoints }, occupancy: None })
+        Ok(Planned { trajectory: Trajectory { waypoints }, occupancy: None, stop: None })
     }
 }
 
@@ -182,7 +185,7 @@ impl Policy for Privileged {
     }
 
     fn plan(&mut self, o: &Observation) -> Result<Planned> {
-        Ok(Planned { trajectory: self.plan_run(o)?.0, occupancy: None })
+        Ok(Planned { trajectory: self.plan_run(o)?.0, occupancy: None, stop: None })
     }
 }
 
@@ -255,6 +258,10 @@ impl Policy for SpanNavPolicy<'_> {
             }
             None => None,
         };
-        Ok(Planned { trajectory: Trajectory { waypoints }, occupancy })
+        Ok(Planned {
+            trajectory: Trajectory { waypoints },
+            occupancy,
+            stop: plan.stop_probability.map(|p| p > 0.5),
+        })
     }
 }

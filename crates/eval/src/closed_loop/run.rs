@@ -137,10 +137,12 @@ pub fn plan_limit(config: &ClosedLoopConfig, episode: &EvalEpisode) -> usize {
     config.min_step_limit.max((config.step_limit_factor * episode.expert_plans as f64).ceil() as usize)
 }
 
-/// Whether plan number `plan_number` (1-based) of `episode` stops the episode (the stop rule,
-/// [`plan_stops`]); an error when a waypoint is not finite.
+/// Whether plan number `plan_number` (1-based) of `episode` stops the episode: the policy's own
+/// decision `decided` where it has one, the stop rule ([`plan_stops`]) otherwise; an error when a
+/// waypoint is not finite.
 pub fn stops(
     plan: &Trajectory,
+    decided: Option<bool>,
     config: &ClosedLoopConfig,
     episode: &EvalEpisode,
     plan_number: usize,
@@ -148,7 +150,7 @@ pub fn stops(
     if let Some(i) = plan.first_non_finite() {
         bail!("episode {}, plan {plan_number}: waypoint {i} is not finite", episode.episode_id);
     }
-    Ok(plan_stops(plan.waypoints.last().map(|w| [w.x, w.y]), config.stop_distance))
+    Ok(decided.unwrap_or_else(|| plan_stops(plan.waypoints.last().map(|w| [w.x, w.y]), config.stop_distance)))
 }
 
 /// One episode in the loop; its record and pictures (file name, image).
@@ -176,7 +178,7 @@ fn run_episode(
             let truth = crop_occupancy(&prepared.world, &sim.pose, &data.grid, &sim.persons());
             occupancy.push((predicted, truth));
         }
-        if stops(&planned.trajectory, config, episode, plans)? {
+        if stops(&planned.trajectory, planned.stop, config, episode, plans)? {
             stopped = true;
             break;
         }

@@ -92,6 +92,14 @@ pub struct ActionHeadConfig {
     /// mode closest to the label (plus `ε` times the others', `[stageN.loss] other_modes`) and the
     /// scores learn that mode by cross entropy (winner takes all; docs/span-nav.md).
     pub modes: usize,
+    /// `true`: the head also gives a stop logit (from its last hidden layer), trained by binary
+    /// cross entropy on whether the label is a stop, and the plan stops when its probability is
+    /// above one half, in place of the closed loop's rule on the plan's length (not in the paper;
+    /// docs/span-nav.md).
+    pub stop: bool,
+    /// With `stop`: a label is a stop when its last waypoint lies within this many metres of the
+    /// robot (the closed loop's `stop_distance`, one waypoint spacing).
+    pub stop_radius: f64,
 }
 
 impl Default for SpanNavConfig {
@@ -125,7 +133,7 @@ impl Default for ProjectorConfig {
 
 impl Default for ActionHeadConfig {
     fn default() -> Self {
-        Self { hidden: 256, layers: 3, reads_latent: false, modes: 1 }
+        Self { hidden: 256, layers: 3, reads_latent: false, modes: 1, stop: false, stop_radius: 0.25 }
     }
 }
 
@@ -170,6 +178,7 @@ impl Validate for SpanNavConfig {
                 format!("expected a value in (0, 1], got {}", self.history.floor),
             ));
         }
+        require_positive("action_head.stop_radius", self.action_head.stop_radius)?;
         if self.action_head.reads_latent && !(self.occupancy && self.cot) {
             return Err(Invalid::new(
                 "action_head.reads_latent",
@@ -204,6 +213,9 @@ mod tests {
         let mut c = SpanNavConfig::default();
         c.action_head.modes = 0;
         assert_eq!(c.validate().unwrap_err().key, "action_head.modes");
+        let mut c = SpanNavConfig::default();
+        c.action_head.stop_radius = f64::NAN;
+        assert_eq!(c.validate().unwrap_err().key, "action_head.stop_radius");
         let mut c = SpanNavConfig { cot: false, ..SpanNavConfig::default() };
         c.action_head.reads_latent = true;
         assert_eq!(c.validate().unwrap_err().key, "action_head.reads_latent");

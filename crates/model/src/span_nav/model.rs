@@ -128,6 +128,8 @@ pub struct NavOutput {
     pub trajectory: Tensor<3>,
     /// With `action_head.modes > 1`: every mode's plan and score.
     pub modes: Option<ActionModes>,
+    /// `[B]`: with `action_head.stop`, the logit of each row's plan being a stop.
+    pub stop_logits: Option<Tensor<1>>,
     /// `[B, C_z, x, y]`: `H2O(h_out)` (absent without occupancy).
     pub z_out: Option<Tensor<4>>,
     /// `[B, Z, X, Y]`: `Dec(z_out)` (of its quantization in the discrete variant).
@@ -223,7 +225,15 @@ impl SpanNav {
             action_query: learned(1, hidden, device),
             view_embed: zeros(config.views),
             time_embed: zeros(config.history.max_age + 1),
-            action_head: ActionHead::new(head_input, a.hidden, a.layers, config.waypoints, a.modes, device),
+            action_head: ActionHead::new(
+                head_input,
+                a.hidden,
+                a.layers,
+                config.waypoints,
+                a.modes,
+                a.stop,
+                device,
+            ),
             config: config.clone(),
             latent,
         }
@@ -602,6 +612,7 @@ impl SpanNav {
             return Ok(NavOutput {
                 trajectory: action.trajectory,
                 modes: action.modes,
+                stop_logits: action.stop_logits,
                 z_out: None,
                 occupancy_logits: None,
                 z_target: None,
@@ -637,6 +648,7 @@ impl SpanNav {
             return Ok(NavOutput {
                 trajectory: action.trajectory,
                 modes: action.modes,
+                stop_logits: action.stop_logits,
                 z_out: Some(z_out),
                 occupancy_logits: Some(logits),
                 z_target,
@@ -691,6 +703,7 @@ impl SpanNav {
         Ok(NavOutput {
             trajectory: action.trajectory,
             modes: action.modes,
+            stop_logits: action.stop_logits,
             z_out: Some(z_out),
             occupancy_logits: Some(logits),
             z_target,

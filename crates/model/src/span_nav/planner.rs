@@ -25,6 +25,8 @@ pub struct Plan {
     pub trajectory: Vec<[f32; 3]>,
     /// `[Z, X, Y]` occupancy logits of this step (absent without occupancy).
     pub occupancy_logits: Option<Tensor<3>>,
+    /// With `action_head.stop`: the probability that this step's plan is a stop.
+    pub stop_probability: Option<f32>,
 }
 
 pub struct PlannerSession<'m> {
@@ -96,6 +98,7 @@ impl<'m> PlannerSession<'m> {
         Ok(Plan {
             trajectory: (0..m).map(|k| [values[3 * k], values[3 * k + 1], values[3 * k + 2]]).collect(),
             occupancy_logits: out.occupancy_logits.map(|l| l.squeeze_dim::<3>(0)),
+            stop_probability: out.stop_logits.map(|l| 1.0 / (1.0 + (-to_host(l)[0]).exp())),
         })
     }
 }

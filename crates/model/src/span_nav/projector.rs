@@ -190,6 +190,8 @@ impl HiddenToOcc {
 #[derive(Module, Debug)]
 pub struct ActionHead {
     pub layers: Vec<Linear>,
+    /// With a stop output: the linear from the last layer's input to the stop logit.
+    pub stop: Option<Linear>,
     #[module(skip)]
     waypoints: usize,
     #[module(skip)]
@@ -203,6 +205,8 @@ pub struct ActionOutput {
     pub trajectory: Tensor<3>,
     /// With `K > 1` modes: every mode's plan and score.
     pub modes: Option<ActionModes>,
+    /// `[B]`: with a stop output, the logit of the plan being a stop.
+    pub stop_logits: Option<Tensor<1>>,
 }
 
 /// A multiple-trajectory head's modes.
@@ -225,20 +229,23 @@ impl ActionModes {
 
 impl ActionHead {
     /// `input`: the width of what it reads (`hidden`, or `hidden + C_z · x · y` with the latent);
-    /// `modes`: the trajectories it predicts (≥ 1).
+    /// `modes`: the trajectories it predicts (≥ 1); `stop`: whether it gives a stop logit too.
     pub fn new(
         input: usize,
         width: usize,
         layers: usize,
         waypoints: usize,
         modes: usize,
+        stop: bool,
         device: &Device,
     ) -> Self {
         let out = if modes == 1 { waypoints * 3 } else { modes * (waypoints * 3 + 1) };
         let sizes: Vec<usize> =
             std::iter::once(input).chain(std::iter::repeat_n(width, layers - 1)).chain([out]).collect();
+        let last_input = sizes[sizes.len() - 2];
         Self {
             layers: sizes.windows(2).map(|w| linear(w[0], w[1], true, device)).collect(),
+            stop: stop.then(|| linear(last_input, 1, true, device)),
             waypoints,
             modes,
         }
@@ -252,21 +259,20 @@ impl ActionHead {
             Some(z) => Tensor::cat(vec![e_act, z], 1),
             None => e_act,
         };
-        for (i, layer) in self.layers.iter().enumerate() {
-            x = layer.forward(x);
-            if i < last {
-                x = gelu(x);
-            }
+        for layer in &self.layers[..last] {
+            x = gelu(layer.forward(x));
         }
+        let stop_logits = self.stop.as_ref().map(|s| s.forward(x.clone()).reshape([b]));
+        let x = self.layers[last].forward(x);
         let (k, m) = (self.modes, self.waypoints);
         if k == 1 {
-            return ActionOutput { trajectory: x.reshape([b, m, 3]), modes: None };
+            return ActionOutput { trajectory: x.reshape([b, m, 3]), modes: None, stop_logits };
         }
         let modes = ActionModes {
             trajectories: x.clone().narrow(1, 0, k * m * 3).reshape([b, k, m, 3]),
             logits: x.narrow(1, k * m * 3, k),
         };
-        ActionOutput { trajectory: modes.best(), modes: Some(modes) }
+        ActionOutput { trajectory: modes.best(), modes: Some(modes), stop_logits }
     }
 }
 
@@ -287,10 +293,17 @@ mod tests {
             let back = HiddenToOcc::new(latent, 24, shape, &device).forward(h);
             assert_eq!(back.dims(), [2, 4, 6, 5]);
         }
-        let t = ActionHead::new(24, 32, 3, 8, 1, &device).forward(Tensor::zeros([2, 24], &device), None);
+        let t =
+            ActionHead::new(24, 32, 3, 8, 1, false, &device).forward(Tensor::zeros([2, 24], &device), None);
         assert_eq!(t.trajectory.dims(), [2, 8, 3]);
-        assert!(t.modes.is_none());
-        let t = ActionHead::new(24, 32, 3, 8, 3, &device).forward(Tensor::zeros([2, 24], &device), None);
+        assert!(t.modes.is_none() && t.stop_logits.is_none());
+        for layers in [1, 3] {
+            let t = ActionHead::new(24, 32, layers, 8, 1, true, &device)
+                .forward(Tensor::zeros([2, 24], &device), None);
+            assert_eq!(t.stop_logits.expect("a stop output").dims(), [2]);
+        }
+        let t =
+            ActionHead::new(24, 32, 3, 8, 3, false, &device).forward(Tensor::zeros([2, 24], &device), None);
         let modes = t.modes.expect("three modes");
         assert_eq!(
             (t.trajectory.dims(), modes.trajectories.dims(), modes.logits.dims()),

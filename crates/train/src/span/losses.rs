@@ -2,8 +2,9 @@
 //! annotated rows only, `L_latent = mean ‖Enc(O_GT) − z_out‖²` (target detached) over them,
 //! `L_act = mean over rows and waypoints of ‖T_GT − T‖²` (with a multiple-trajectory head, the
 //! closest mode's error plus the scores' cross entropy against that mode), `L_qa` = cross entropy
-//! over answer tokens. Rows without occupancy are never selected, so their missing labels enter no
-//! gradient.
+//! over answer tokens; with a stop output (`action_head.stop`, not in the paper), `L_stop` = binary
+//! cross entropy of the stop logit against whether the label is a stop ([`stop_labels`]). Rows
+//! without occupancy are never selected, so their missing labels enter no gradient.
 
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
@@ -65,6 +66,19 @@ pub fn action_loss(predicted: &Tensor<3>, target: &Tensor<3>) -> Tensor<1> {
     (predicted.clone() - target.clone()).powi_scalar(2).sum_dim(2).mean().reshape([1])
 }
 
+/// `[B]`: 1 where the label `target [B, M, 3]` is a stop (its last waypoint within `radius`
+/// metres of the robot, the closed loop's rule), 0 elsewhere.
+pub fn stop_labels(target: &Tensor<3>, radius: f64) -> Tensor<1> {
+    let [b, m, _] = target.dims();
+    let last = target.clone().narrow(1, m - 1, 1).narrow(2, 0, 2);
+    last.powi_scalar(2).sum_dim(2).reshape([b]).lower_elem(radius * radius).float()
+}
+
+/// `L_stop`: mean binary cross entropy of the stop logits `[B]` against `labels [B]` (0 or 1).
+pub fn stop_loss(logits: &Tensor<1>, labels: Tensor<1>) -> Tensor<1> {
+    bce_with_logits(logits.clone(), labels)
+}
+
 /// A multiple-trajectory head's `L_act` as two terms, winner takes all: each row's error is its
 /// closest mode's (`action_loss` per mode) plus `other_modes` (`ε`) times the mean error of its
 /// other modes (with `ε = 0` they get no gradient from the row), and the scores learn which mode
@@ -105,13 +119,15 @@ pub fn qa_loss(qa: &QaOutput) -> Tensor<1> {
     cross_entropy(qa.logits.clone(), Tensor::<2, Int>::from_data(TensorData::new(targets, [n, 1]), &device))
 }
 
-/// The weighted stage loss of a navigation output (and a QA output when the batch has QA).
+/// The weighted stage loss of a navigation output (and a QA output when the batch has QA); a label
+/// is a stop within `stop_radius` metres (`action_head.stop_radius`).
 pub fn stage_loss(
     kind: StageKind,
     weights: &StageLossWeights,
     nav: &NavOutput,
     occupancy: Option<&Occupancy>,
     trajectories: &Tensor<3>,
+    stop_radius: f64,
     qa: Option<&QaOutput>,
 ) -> Losses {
     let mut terms = match &nav.modes {
@@ -127,6 +143,9 @@ pub fn stage_loss(
         if kind == StageKind::One {
             terms.push(("latent", latent_loss(z_out, nav.z_target.as_ref(), occupancy), weights.latent));
         }
+    }
+    if let Some(logits) = &nav.stop_logits {
+        terms.push(("stop", stop_loss(logits, stop_labels(trajectories, stop_radius)), weights.stop));
     }
     if let Some(vq) = &nav.vq_loss {
         terms.push(("vq", vq.clone().reshape([1]), weights.vq));
@@ -179,6 +198,28 @@ mod tests {
         assert!((qa_loss(&qa).into_scalar::<f32>() - want).abs() < 1e-6);
     }
 
+    #[test]
+    fn stop_labels_and_their_loss_match_their_definitions() {
+        let device = Device::flex();
+        // Last waypoints 0.1 m, 0.3 m and (0.15, 0.2) = 0.25 m away: only the first is within a
+        // radius of 0.25 m (the last lies on it, which is not within).
+        let t = Tensor::<3>::from_floats(
+            [
+                [[0.5, 0.0, 0.0], [0.1, 0.0, 3.0]],
+                [[0.0, 0.0, 0.0], [0.0, -0.3, 0.0]],
+                [[0.0, 0.0, 0.0], [0.15, 0.2, 0.0]],
+            ],
+            &device,
+        );
+        let labels = stop_labels(&t, 0.25);
+        assert_eq!(labels.clone().into_data().try_to_vec::<f32>().unwrap(), [1.0, 0.0, 0.0]);
+        let logits = Tensor::<1>::from_floats([2.0, -1.0, 0.5], &device);
+        // BCE: −[y ln σ(l) + (1 − y) ln(1 − σ(l))] = softplus(l) − l·y, averaged.
+        let softplus = |l: f32| (1.0 + l.exp()).ln();
+        let want = (softplus(2.0) - 2.0 + softplus(-1.0) + softplus(0.5)) / 3.0;
+        assert!((stop_loss(&logits, labels).into_scalar::<f32>() - want).abs() < 1e-6);
+    }
+
     fn modes(trajectories: [[[f32; 3]; 2]; 2], logits: [[f32; 2]; 2], device: &Device) -> ActionModes {
         ActionModes {
             trajectories: Tensor::<3>::from_floats(trajectories, device).reshape([2, 2, 1, 3]).require_grad(),
@@ -223,7 +264,7 @@ mod tests {
             .repeat_dim(0, 8);
         let sides: Vec<f32> = (0..8).flat_map(|r| [0.0, if r % 2 == 0 { 1.0 } else { -1.0 }, 0.0]).collect();
         let target = Tensor::<3>::from_data(TensorData::new(sides, [8, 1, 3]), &device);
-        let mut head = ActionHead::new(8, 16, 2, 1, modes, &device);
+        let mut head = ActionHead::new(8, 16, 2, 1, modes, false, &device);
         let mut optimizer = AdamWConfig::new().with_weight_decay(0.0).init();
         let loss = |head: &ActionHead| {
             let out = head.forward(input.clone(), None);

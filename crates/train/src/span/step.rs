@@ -163,6 +163,7 @@ impl StageStep<'_> {
                 &out,
                 nav.occupancy.as_ref(),
                 &nav.trajectories,
+                model.config.action_head.stop_radius,
                 qa.as_ref(),
             );
             let mut host: Vec<(&'static str, f64)> = Vec::with_capacity(losses.terms.len() + 1);

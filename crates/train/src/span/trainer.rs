@@ -27,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use super::batch::Inputs;
-use super::losses::{StageKind, latent_loss, occupancy_loss, qa_loss};
+use super::losses::{StageKind, latent_loss, occupancy_loss, qa_loss, stop_labels, stop_loss};
 use super::prefetch::ahead;
 use super::samples::{Corpus, batch_rng};
 use super::step::{StageStep, StepParts, Stepped};
@@ -89,6 +89,9 @@ pub struct StageReport {
     /// ignores its inputs: `val_latent` near it means the occupancy path does not read the frames.
     pub val_latent_constant: Option<f64>,
     pub val_qa: Option<f64>,
+    /// `L_stop` (with a stop output), planning as at inference.
+    #[serde(default)]
+    pub val_stop: Option<f64>,
 }
 
 impl StageKind {
@@ -404,6 +407,7 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         val_latent: evaluation.latent,
         val_latent_constant: evaluation.latent_constant,
         val_qa: evaluation.qa,
+        val_stop: evaluation.stop,
     };
     let mut record = serde_json::Map::new();
     record.insert("kind".into(), json!("val"));
@@ -415,11 +419,12 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
     record.insert("latent".into(), json!(report.val_latent));
     record.insert("latent_constant".into(), json!(report.val_latent_constant));
     record.insert("qa".into(), json!(report.val_qa));
+    record.insert("stop".into(), json!(report.val_stop));
     metrics.append(&record.into())?;
     setup.run.write_report(&report)?;
     let series = crate::plot::train_series(
         &setup.run.root().join(crate::run_dir::METRICS_FILE),
-        &["loss", "occ", "latent", "act", "act_mode", "qa", "vq"],
+        &["loss", "occ", "latent", "act", "act_mode", "qa", "vq", "stop"],
     )?;
     crate::plot::loss_curves(&series, &setup.run.root().join(LOSS_PLOT))?;
     Ok(report)
@@ -433,6 +438,7 @@ struct Validation {
     latent: Option<f64>,
     latent_constant: Option<f64>,
     qa: Option<f64>,
+    stop: Option<f64>,
 }
 
 /// Per-cell running sums of latent maps `[C_z, x, y]`, for the best constant map's error.
@@ -486,6 +492,7 @@ fn validate(
     let mut rng = batch_rng(config.seed, u64::MAX, 0);
     let (mut act, mut occ, mut latent, mut batches, mut occ_batches) = (0.0, 0.0, 0.0, 0usize, 0usize);
     let (mut act_teacher, mut teacher_batches) = (0.0, 0usize);
+    let mut stop = None;
     let mut iou = IouCounts::default();
     let mut spread = LatentSpread::default();
     let host = |t: Tensor<1>| f64::from(t.into_scalar::<f32>());
@@ -496,6 +503,10 @@ fn validate(
         let nav = inputs.nav(model, &drawn, device)?;
         let out = model.forward(&nav.inputs, nav.occupancy.as_ref(), Forcing::Student)?;
         act += host(super::losses::action_loss(&out.trajectory, &nav.trajectories));
+        if let Some(logits) = &out.stop_logits {
+            let labels = stop_labels(&nav.trajectories, config.span_nav.action_head.stop_radius);
+            *stop.get_or_insert(0.0) += host(stop_loss(logits, labels));
+        }
         // With occupancy passed in, the forward returns its target `Enc(O_GT)` too.
         if let (Some(logits), Some(z_out), Some(target), Some(o)) =
             (&out.occupancy_logits, &out.z_out, &out.z_target, &nav.occupancy)
@@ -533,6 +544,7 @@ fn validate(
         latent: (occ_batches > 0).then(|| latent / occ_batches as f64),
         latent_constant: spread.constant_error(),
         qa,
+        stop: stop.map(|s: f64| s / batches.max(1) as f64),
     })
 }
 
