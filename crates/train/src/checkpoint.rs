@@ -8,7 +8,7 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 const PREFIX: &str = "step-";
@@ -116,14 +116,6 @@ impl Checkpoints {
     pub fn latest(&self) -> Result<Option<(u64, PathBuf)>> {
         Ok(self.list()?.pop())
     }
-
-    /// The newest checkpoint, or an error saying there is none to resume from.
-    pub fn latest_or_error(&self) -> Result<(u64, PathBuf)> {
-        match self.latest()? {
-            Some(found) => Ok(found),
-            None => bail!("{}: no checkpoint to resume from", self.dir.display()),
-        }
-    }
 }
 
 #[cfg(test)]
@@ -139,7 +131,6 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         let ck = Checkpoints::new(tmp.path().join("checkpoints"), 2);
         assert!(ck.latest().unwrap().is_none());
-        assert!(ck.latest_or_error().unwrap_err().to_string().contains("no checkpoint"));
         for step in [5, 10, 100, 20] {
             ck.save(step, write_marker(step)).unwrap();
         }

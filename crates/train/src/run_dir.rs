@@ -73,6 +73,21 @@ impl RunDir {
         Checkpoints::new(self.root.join(CHECKPOINTS_DIR), keep)
     }
 
+    /// Removes what a run writes besides its config and checkpoints (the metrics log, the report
+    /// and the loss plot), for a run that starts again from step 0.
+    pub fn clear_outputs(&self) -> Result<()> {
+        for name in [METRICS_FILE, REPORT_FILE, LOSS_PLOT] {
+            let path = self.root.join(name);
+            match fs::remove_file(&path) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(e).with_context(|| format!("{}: cannot remove", path.display()));
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
     /// Writes `config.toml` (atomically).
     pub fn write_config(&self, toml_text: &str) -> Result<()> {
         write_atomic(&self.config_path(), toml_text.as_bytes())

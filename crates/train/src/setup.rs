@@ -17,12 +17,14 @@ pub struct Setup {
     /// Where the config came from (for errors).
     pub config_path: PathBuf,
     pub run: RunDir,
-    /// The latest checkpoint when resuming.
+    /// The latest checkpoint when resuming (`None` for a new run, and for a resumed one that was
+    /// stopped before its first checkpoint, which starts again from step 0).
     pub resume_from: Option<PathBuf>,
 }
 
 /// Opens or creates the run in `out`. `keep` picks the run's `keep_checkpoints`; `check` runs on
-/// the config (and its path) before anything is written.
+/// the config (and its path) before anything is written. `resume` on a run with no checkpoint
+/// starts it again from step 0 with the config it holds, as a new run with that config would.
 pub fn setup(
     config: Option<&Path>,
     out: &Path,
@@ -45,8 +47,15 @@ pub fn setup(
             }
         }
         check(&used, &config_path)?;
-        let (_, checkpoint) = run.checkpoints(keep(&used)).latest_or_error()?;
-        Ok(Setup { config: used, config_path, run, resume_from: Some(checkpoint) })
+        let resume_from = match run.checkpoints(keep(&used)).latest()? {
+            Some((_, checkpoint)) => Some(checkpoint),
+            None => {
+                // Stopped before its first checkpoint: nothing to keep but the config.
+                run.clear_outputs()?;
+                None
+            }
+        };
+        Ok(Setup { config: used, config_path, run, resume_from })
     } else {
         let config_path = config.context("--config is required to start a run")?.to_owned();
         let config: TrainConfig = load_toml(&config_path)?;

@@ -96,6 +96,20 @@ fn a_run_keeps_the_contract_and_resuming_continues_exactly() {
         let (x, y) = (a["loss"].as_f64().unwrap(), b["loss"].as_f64().unwrap());
         assert!((x - y).abs() <= 1e-5 * x.abs().max(1.0), "step {}: {x} vs {y}", a["step"]);
     }
+
+    // Killed before its first checkpoint (its metrics and report stay behind): `--resume` starts
+    // it again from step 0 and ends as the uninterrupted run did.
+    let restarted = tmp.path().join("restarted");
+    run(&args(Some(config.clone()), &restarted, Some(2), false)).unwrap();
+    fs::remove_dir_all(restarted.join("checkpoints")).unwrap();
+    run(&args(None, &restarted, Some(8), true)).unwrap();
+    let again = records(&restarted, "train");
+    assert_eq!(again.len(), train.len(), "the old records are gone: {again:?}");
+    for (a, b) in train.iter().zip(&again) {
+        assert_eq!(a["step"], b["step"]);
+        let (x, y) = (a["loss"].as_f64().unwrap(), b["loss"].as_f64().unwrap());
+        assert!((x - y).abs() <= 1e-5 * x.abs().max(1.0), "step {}: {x} vs {y}", a["step"]);
+    }
 }
 
 #[test]
