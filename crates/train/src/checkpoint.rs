@@ -120,6 +120,8 @@ impl Checkpoints {
 
 #[cfg(test)]
 mod tests {
+    use anyhow::bail;
+
     use super::*;
 
     fn write_marker(step: u64) -> impl FnOnce(&Path) -> Result<()> {
