@@ -2,6 +2,7 @@
 //!
 //! ```text
 //! <out>/config.toml     the config as used (defaults filled in)
+//! <out>/dataset.json    the fingerprint of the dataset it trains on
 //! <out>/metrics.jsonl   one JSON object per logging step (and per validation)
 //! <out>/checkpoints/    step-NNNNNNNN/ directories, atomic, last k kept
 //! <out>/report.json     final metrics, written when the run ends
@@ -15,11 +16,15 @@ use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use serde_json::Value;
 
+use data::dataset::Fingerprint;
+
 use crate::checkpoint::Checkpoints;
 
 pub const CONFIG_FILE: &str = "config.toml";
 pub const METRICS_FILE: &str = "metrics.jsonl";
 pub const REPORT_FILE: &str = "report.json";
+/// The fingerprint of the run's dataset (`data::dataset::Fingerprint`).
+pub const DATASET_FINGERPRINT_FILE: &str = "dataset.json";
 /// A SPAN-Nav stage's or world pretraining's weights (burn's format), in a checkpoint and, for the
 /// stages, the final weights in the run directory.
 pub const MODEL_FILE: &str = "model.bpk";
@@ -86,6 +91,36 @@ impl RunDir {
             }
         }
         Ok(())
+    }
+
+    /// Keeps `fingerprint` as the fingerprint of the run's dataset.
+    pub fn write_dataset_fingerprint(&self, fingerprint: &Fingerprint) -> Result<()> {
+        let text = serde_json::to_string_pretty(fingerprint)? + "\n";
+        write_atomic(&self.root.join(DATASET_FINGERPRINT_FILE), text.as_bytes())
+    }
+
+    /// For a resumed run: refuses `fingerprint`, that of the dataset in `dataset`, when it differs
+    /// from the one the run keeps, naming what changed (a run from before fingerprints, or stopped
+    /// before its was written, keeps this one from now on).
+    pub fn check_dataset(&self, dataset: &Path, fingerprint: &Fingerprint) -> Result<()> {
+        let path = self.root.join(DATASET_FINGERPRINT_FILE);
+        if path.is_file() {
+            let text =
+                fs::read_to_string(&path).with_context(|| format!("{}: cannot read", path.display()))?;
+            let kept: Fingerprint = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a dataset fingerprint", path.display()))?;
+            let changes = fingerprint.changes_since(&kept);
+            if !changes.is_empty() {
+                bail!(
+                    "{}: the dataset changed since the run in {} started ({}); resume against the dataset it                      started with, or start a new run",
+                    dataset.display(),
+                    self.root.display(),
+                    changes.join("; ")
+                );
+            }
+            return Ok(());
+        }
+        self.write_dataset_fingerprint(fingerprint)
     }
 
     /// Writes `config.toml` (atomically).

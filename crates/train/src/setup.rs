@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use data::config::load_toml;
-use data::dataset::Dataset;
+use data::dataset::{Dataset, Fingerprint};
 
 use crate::config::TrainConfig;
 use crate::run_dir::RunDir;
@@ -47,6 +47,7 @@ pub fn setup(
             }
         }
         check(&used, &config_path)?;
+        run.check_dataset(&used.dataset, &fingerprint(&used, &config_path)?)?;
         let resume_from = match run.checkpoints(keep(&used)).latest()? {
             Some((_, checkpoint)) => Some(checkpoint),
             None => {
@@ -60,10 +61,17 @@ pub fn setup(
         let config_path = config.context("--config is required to start a run")?.to_owned();
         let config: TrainConfig = load_toml(&config_path)?;
         check(&config, &config_path)?;
+        let fingerprint = fingerprint(&config, &config_path)?;
         let run = RunDir::create(out)?;
         run.write_config(&toml::to_string(&config)?)?;
+        run.write_dataset_fingerprint(&fingerprint)?;
         Ok(Setup { config, config_path, run, resume_from: None })
     }
+}
+
+/// The fingerprint of the config's dataset, with the config's key in the error.
+fn fingerprint(config: &TrainConfig, config_path: &Path) -> Result<Fingerprint> {
+    Fingerprint::of(&config.dataset).with_context(|| format!("{}: key `dataset`", config_path.display()))
 }
 
 /// The config's dataset, opened with the config's key in the error.

@@ -5,7 +5,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use model::backend::BackendKind;
-use serde_json::Value;
+use serde_json::{Value, json};
 use train::vqvae::{VqVaeArgs, run};
 
 mod common;
@@ -148,6 +148,24 @@ fn user_errors_name_what_is_wrong() {
     let changed = write_config(&other, &dataset, "[vqvae.loss]\nbce = 5.0\n");
     let err = message(args(Some(changed), &out, Some(2), true));
     assert!(err.contains("differs"), "{err}");
+
+    // The run keeps its dataset's fingerprint; a dataset that changed since is refused on resume,
+    // with the file that changed named (here the kept hash of the episodes is another's).
+    let kept = out.join("dataset.json");
+    let mut fingerprint: Value = serde_json::from_str(&fs::read_to_string(&kept).unwrap()).unwrap();
+    let files = fingerprint["files"].as_array().unwrap();
+    assert_eq!(files.len(), 4, "{fingerprint}");
+    assert!(files.iter().all(|f| f[1].as_str().unwrap().len() == 64), "SHA-256 in hex: {fingerprint}");
+    assert_eq!(fingerprint["counts"]["episodes"], json!(records_in(&dataset, "episodes.jsonl")));
+    fingerprint["files"][1][1] = json!("0".repeat(64));
+    fs::write(&kept, fingerprint.to_string()).unwrap();
+    let err = message(args(None, &out, Some(2), true));
+    assert!(err.contains("dataset changed") && err.contains("episodes.jsonl has SHA-256"), "{err}");
+}
+
+/// Lines of `file` in the dataset `root`.
+fn records_in(root: &Path, file: &str) -> usize {
+    fs::read_to_string(root.join(file)).unwrap().lines().count()
 }
 
 #[cfg(feature = "ndarray")]

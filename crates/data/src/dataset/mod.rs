@@ -14,6 +14,7 @@
 
 mod depth;
 mod error;
+mod fingerprint;
 mod manifest;
 mod reader;
 mod records;
@@ -23,6 +24,7 @@ mod writer;
 
 pub use depth::{DEPTH_DIR, NO_SURFACE_MM, metres_to_millimetres, millimetres_to_metres};
 pub use error::{DatasetError, Location};
+pub use fingerprint::Fingerprint;
 pub use manifest::{
     Counts, DEPTH_VERSION, FORMAT_NAME, FORMAT_VERSION, Generator, Manifest, OccupancyFiles,
     READABLE_VERSIONS, SplitCounts,
