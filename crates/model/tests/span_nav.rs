@@ -1,5 +1,6 @@
 //! SPAN-Nav on a tiny Qwen3-VL and VQ-VAE: masking, student forcing on the KV cache, gradient
-//! flow and freezing, every ablation variant, the QA path and the planner session.
+//! flow and freezing, every ablation variant, the QA path, the planner session and the export
+//! bundle.
 
 use burn::prelude::*;
 use burn::tensor::Distribution;
@@ -8,7 +9,7 @@ use model::qwen3vl::layers::to_host;
 use model::qwen3vl::{Qwen3VlConfig, Visual};
 use model::span_nav::{
     Forcing, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, PlannerSession, QaInput, SpanNav,
-    SpanNavConfig, SpatialMode,
+    SpanNavConfig, SpatialMode, load_bundle, save_bundle,
 };
 
 const IMAGE: u32 = 60;
@@ -372,4 +373,36 @@ fn bad_inputs_are_errors() {
             .0
             .contains("z_in")
     );
+}
+
+/// A bundle is a function of the model: two saves of one model are byte-equal file by file, and
+/// the loaded model plans as the saved one, its stop output included.
+#[test]
+fn a_bundle_is_byte_equal_across_saves_and_loads_back_the_same_planner() {
+    let device = Device::flex();
+    let mut c = config();
+    c.action_head.stop = true;
+    let model = build(&c, &device);
+    let tmp = tempfile::tempdir().unwrap();
+    let tokenizer = tmp.path().join("tokenizer.json");
+    let specials = [("<|im_start|>", 1), ("<|im_end|>", 2), ("<|vision_start|>", 3), ("<|vision_end|>", 4)];
+    std::fs::write(&tokenizer, model::qwen3vl::tokenizer::word_level_json(&specials, &["go"])).unwrap();
+    let dirs: Vec<_> = (0..3).map(|k| tmp.path().join(format!("bundle-{k}"))).collect();
+    for dir in &dirs {
+        save_bundle(&model, &vqvae(), &tokenizer, dir).unwrap();
+    }
+    let mut names: Vec<_> = std::fs::read_dir(&dirs[0]).unwrap().map(|e| e.unwrap().file_name()).collect();
+    names.sort();
+    assert_eq!(names.len(), 5, "{names:?}");
+    for name in &names {
+        let bytes: Vec<Vec<u8>> = dirs.iter().map(|d| std::fs::read(d.join(name)).unwrap()).collect();
+        assert!(bytes.iter().all(|b| *b == bytes[0]), "{name:?} differs between saves");
+    }
+    let loaded = load_bundle(&dirs[0], &device).unwrap();
+    let plan =
+        |m: &SpanNav| PlannerSession::new(m, vec![1, 2], 9).step(&images(2, 0.0, &device), &[3]).unwrap();
+    let (a, b) = (plan(&model), plan(&loaded.model));
+    assert_eq!(a.trajectory, b.trajectory);
+    assert_eq!(a.stop_probability, b.stop_probability);
+    assert!(a.stop_probability.is_some());
 }

@@ -93,7 +93,9 @@ fn heads(model: &SpanNav) -> Heads {
     }
 }
 
-/// Writes `model` (built from `vqvae`), with the tokenizer file `tokenizer`, into `dir`.
+/// Writes `model` (built from `vqvae`), with the tokenizer file `tokenizer`, into `dir`. Every
+/// file is a function of the model, its configs and the tokenizer: models with equal weights give
+/// byte-equal bundles, so runs can be compared by the bundles' hashes.
 pub fn save_bundle(
     model: &SpanNav,
     vqvae: &VqVaeConfig,
@@ -111,9 +113,11 @@ pub fn save_bundle(
     write(SPAN_CONFIG, json(&serde_json::to_value(&config).expect("configs serialise")))?;
     save_weights(&model.vlm, &dir.join(VLM_WEIGHTS))?;
     let path = dir.join(SPAN_WEIGHTS);
-    heads(model)
-        .save_into(&mut SafetensorsStore::from_file(&path).overwrite(true))
-        .map_err(|e| LoadError::safetensors(&path, e.to_string()))?;
+    // burn's default header metadata is a hash map, written in a different order each time; one
+    // entry keeps the file a function of the weights, so equal models give byte-equal bundles.
+    let mut store =
+        SafetensorsStore::from_file(&path).overwrite(true).clear_metadata().metadata("producer", "span-nav");
+    heads(model).save_into(&mut store).map_err(|e| LoadError::safetensors(&path, e.to_string()))?;
     let target = dir.join(TOKENIZER);
     std::fs::copy(tokenizer, &target).map_err(|e| LoadError::io(tokenizer, e))?;
     Ok(())

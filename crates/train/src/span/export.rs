@@ -39,6 +39,7 @@ pub fn export(from: &Path, out: &Path) -> Result<()> {
         std::fs::remove_dir_all(&partial).with_context(|| format!("{}: cannot remove", partial.display()))?;
     }
     save_bundle(&model, &config.vqvae.model, &from.join(TOKENIZER_FILE), &partial)?;
+    data::durable::sync_tree(&partial)?;
     std::fs::rename(&partial, out)
         .with_context(|| format!("{}: cannot rename to {}", partial.display(), out.display()))
 }
