@@ -19,7 +19,7 @@
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
 
-use burn::optim::{AdamWConfig, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::prelude::*;
 use criterion::{Criterion, criterion_group, criterion_main};
 use data::dataset::Dataset;
@@ -28,6 +28,7 @@ use model::backend::BackendKind;
 use model::qwen3vl::Qwen3VlConfig;
 use model::qwen3vl::tokenizer::Tokenizer;
 use model::span_nav::{SpanNav, image_processor};
+use train::adamw::FusedAdamW;
 use train::config::{StageRun, TrainConfig};
 use train::span::StageKind;
 use train::span::batch::Inputs;
@@ -126,7 +127,7 @@ fn stage_steps(c: &mut Criterion) {
                 let device = inference.autodiff();
                 device.seed(0);
                 let id = format!("train_step{number}_{}_{backend}", case.name);
-                let mut optimizer: ModuleOptimizer = AdamWConfig::new().with_weight_decay(0.01).init();
+                let mut optimizer: ModuleOptimizer = FusedAdamW::init(0.01);
                 // Built, warmed up (two steps) and timed by part (three steps) on the first call,
                 // so a criterion filter that skips the case skips all of it.
                 let mut model: Option<SpanNav> = None;

@@ -2,6 +2,7 @@
 //! and schedules, global-norm clipping, atomic checkpoints, the run directory contract, and one
 //! module per subcommand.
 
+pub mod adamw;
 pub mod checkpoint;
 pub mod clip;
 pub mod config;

@@ -13,7 +13,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
-use burn::optim::{AdamWConfig, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::prelude::*;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use data::dataset::Dataset;
@@ -32,6 +32,7 @@ use super::prefetch::ahead;
 use super::samples::{Corpus, batch_rng};
 use super::step::{StageStep, StepParts, Stepped};
 use super::tokenizer::train_tokenizer;
+use crate::adamw::FusedAdamW;
 use crate::checkpoint::TrainState;
 use crate::config::{StageRun, TrainConfig};
 use crate::progress::step_bar;
@@ -293,8 +294,7 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
     };
     let (model, tokenizer, vlm) = build(&setup, from.as_deref(), stage, &corpus, &device)?;
     let processor = model::span_nav::image_processor(&vlm);
-    let mut optimizer: ModuleOptimizer =
-        AdamWConfig::new().with_weight_decay(sc.optim.weight_decay as f32).init();
+    let mut optimizer: ModuleOptimizer = FusedAdamW::init(sc.optim.weight_decay as f32);
     let mut start = 0;
     if let Some(checkpoint) = &setup.resume_from {
         let state = TrainState::load(checkpoint)?;

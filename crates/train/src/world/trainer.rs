@@ -19,7 +19,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use data::dataset::Dataset;
 use model::backend::BackendKind;
@@ -33,6 +33,7 @@ use serde_json::json;
 
 use super::rows::{FrameBatch, WorldRows, grounding_answer, grounding_question};
 use super::targets::bev_len;
+use crate::adamw::FusedAdamW;
 use crate::checkpoint::TrainState;
 use crate::clip::clip_global_norm;
 use crate::config::{TrainConfig, WorldPretrainRun};
@@ -198,8 +199,7 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
     let device = inference.clone().autodiff();
     device.seed(config.seed);
     let mut model = WorldModel::new(&config.span_nav, &vlm, cells, &device).materialize();
-    let mut optimizer: ModuleOptimizer =
-        AdamWConfig::new().with_weight_decay(wc.optim.weight_decay as f32).init();
+    let mut optimizer: ModuleOptimizer = FusedAdamW::init(wc.optim.weight_decay as f32);
     let mut start = 0;
     if let Some(checkpoint) = &setup.resume_from {
         let state = TrainState::load(checkpoint)?;
