@@ -6,6 +6,7 @@ pub mod config;
 pub mod episodes;
 pub mod picture;
 pub mod policy;
+pub mod record;
 pub mod report;
 pub mod run;
 pub mod sim;
@@ -15,6 +16,7 @@ pub use episodes::{EvalEpisode, EvalScene, split_episodes};
 pub use policy::{
     GoStraight, GoalAccess, Observation, PlanShape, Planned, Policy, Privileged, SpanNavPolicy,
 };
+pub use record::ClosedLoopRecord;
 pub use report::{report, table};
-pub use run::{ClosedLoopRecord, RunSpec, open_run, plan_limit, run_episodes, stops};
+pub use run::{RunSpec, open_run, plan_limit, run_episodes, stops};
 pub use sim::Sim;

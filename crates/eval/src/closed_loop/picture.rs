@@ -7,7 +7,7 @@ use data::occupancy::OccupancyGrid;
 use data::pose::Pose2;
 use image::{Rgb, RgbImage};
 
-use super::run::ClosedLoopRecord;
+use super::record::ClosedLoopRecord;
 
 const FREE: Rgb<u8> = Rgb([255, 255, 255]);
 const WALL: Rgb<u8> = Rgb([90, 90, 90]);

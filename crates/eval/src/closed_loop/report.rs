@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 
 use serde_json::{Map, Value, json};
 
-use super::run::ClosedLoopRecord;
+use super::record::ClosedLoopRecord;
 use crate::metrics::{EpisodeMetrics, aggregate};
 
 /// The columns of the table: (report key, header).

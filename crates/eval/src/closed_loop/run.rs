@@ -13,7 +13,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use data::dataset::TaskKind;
 use data::generate::DataConfig;
 use data::occupancy::OccupancyGrid;
 use data::trajectory::Trajectory;
@@ -24,6 +23,7 @@ use super::config::{ClosedLoopConfig, plan_stops};
 use super::episodes::{EvalEpisode, EvalScene};
 use super::picture::{episode_picture, occupancy_pair};
 use super::policy::Policy;
+use super::record::ClosedLoopRecord;
 use super::sim::Sim;
 use crate::episodes::EpisodeRecord;
 
@@ -36,26 +36,6 @@ pub struct RunSpec {
     pub bundle: Option<PathBuf>,
     pub split: String,
     pub config: ClosedLoopConfig,
-}
-
-/// One evaluated episode: the `eval metrics` record plus what the closed loop knows.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ClosedLoopRecord {
-    #[serde(flatten)]
-    pub metrics_input: EpisodeRecord,
-    pub task: TaskKind,
-    pub scene_id: String,
-    pub instruction: String,
-    pub policy: String,
-    /// Plans made.
-    pub plans: usize,
-    /// `stop` (the policy stopped) or `step_limit`.
-    pub end: String,
-    /// Mean occupied-class IoU of the predicted occupancy against the ground truth at each plan
-    /// (policies that predict occupancy).
-    pub occupancy_iou: Option<f64>,
-    /// Where the collisions happened, metres.
-    pub collision_points: Vec<[f64; 2]>,
 }
 
 const RECORDS: &str = "records";

@@ -10,9 +10,9 @@ use data::config::load_toml;
 use model::qwen3vl::Qwen3VlConfig;
 use model::span_nav::{SpanNav, save_bundle};
 
-use super::trainer::{MODEL_FILE, TOKENIZER_FILE, VLM_CONFIG_FILE};
+use super::trainer::{TOKENIZER_FILE, VLM_CONFIG_FILE};
 use crate::config::TrainConfig;
-use crate::run_dir::CONFIG_FILE;
+use crate::run_dir::{CONFIG_FILE, MODEL_FILE};
 
 /// Writes the bundle of run `from` to `out` (a new directory; written to `out.partial` and
 /// renamed, so a failed export leaves nothing behind).

@@ -36,7 +36,7 @@ use crate::adamw::FusedAdamW;
 use crate::checkpoint::TrainState;
 use crate::config::{StageRun, TrainConfig};
 use crate::progress::step_bar;
-pub use crate::run_dir::{LOSS_PLOT, MODEL_FILE};
+use crate::run_dir::{LOSS_PLOT, MODEL_FILE};
 use crate::run_dir::{OPTIMIZER_FILE, write_atomic};
 use crate::setup::{Setup, check_grid, open_dataset, setup};
 use crate::window::{Summary, Window, save_checkpoint};

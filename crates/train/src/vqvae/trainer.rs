@@ -374,6 +374,6 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
         &run.root().join(crate::run_dir::METRICS_FILE),
         &["loss", "bce", "lovasz", "vq"],
     )?;
-    crate::plot::loss_curves(&series, &run.root().join(crate::span::trainer::LOSS_PLOT))?;
+    crate::plot::loss_curves(&series, &run.root().join(crate::run_dir::LOSS_PLOT))?;
     Ok(report)
 }
