@@ -11,6 +11,7 @@ pub mod draw;
 pub mod durable;
 pub mod generate;
 pub mod grid;
+pub mod import;
 pub mod occupancy;
 pub mod planner;
 pub mod pose;

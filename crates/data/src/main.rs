@@ -8,6 +8,7 @@
 //!   and magnetometer logs.
 //! * `data annotate-depth --frames DIR --out DATASET`: occupancy labels from depth frames with
 //!   poses, written as a dataset.
+//! * `data import streamvln SRC --out DATASET`: a peer's dataset converted (`data::import`).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -68,6 +69,21 @@ enum Command {
         #[arg(long, default_value = "Follow the recorded path.")]
         instruction: String,
     },
+    /// Convert a peer's dataset into format v2 (see `data::import` for each format).
+    Import {
+        format: ImportFormat,
+        /// The source dataset's directory.
+        src: PathBuf,
+        /// Output directory; must not exist.
+        #[arg(long)]
+        out: PathBuf,
+        /// The format's settings (TOML; `StreamVlnConfig` for streamvln); defaults when absent.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Skip an episode that cannot be read (counted in the summary) instead of stopping.
+        #[arg(long)]
+        skip_bad_episodes: bool,
+    },
     /// Write a contact sheet of one episode: frames, occupancy from above, the trajectory.
     Show {
         dir: PathBuf,
@@ -88,6 +104,9 @@ fn main() -> ExitCode {
         Command::AnnotateDepth { frames, out, fuse_after, instruction } => {
             annotate_depth(&frames, &out, fuse_after, instruction)
         }
+        Command::Import { format, src, out, config, skip_bad_episodes } => {
+            import(format, &src, &out, config.as_deref(), skip_bad_episodes)
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -96,6 +115,27 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// The formats `data import` reads.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ImportFormat {
+    /// StreamVLN / NaVILA-style `annotations.json` with frame folders.
+    Streamvln,
+}
+
+fn import(format: ImportFormat, src: &Path, out: &Path, config: Option<&Path>, skip_bad: bool) -> Result<()> {
+    let summary = match format {
+        ImportFormat::Streamvln => {
+            let config: data::import::streamvln::StreamVlnConfig = match config {
+                Some(path) => data::config::load_toml(path)?,
+                None => Default::default(),
+            };
+            data::import::streamvln::import(src, out, &config, skip_bad)?
+        }
+    };
+    println!("{}: {summary}", out.display());
+    Ok(())
 }
 
 fn run_generate(config_path: &Path, out: &Path) -> Result<()> {

@@ -60,6 +60,24 @@ pub struct OccupancyFiles {
     pub shards: Vec<String>,
 }
 
+/// Where the steps' poses, and so the ground-truth trajectories, come from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseSource {
+    /// Recorded or simulated poses (the generator, a robot's log).
+    #[default]
+    Recorded,
+    /// Integrated from discrete actions (forward, turn) of fixed size, as VLN-CE-style datasets
+    /// give them: exact only where the actions were executed exactly (`data import streamvln`).
+    IntegratedFromActions,
+}
+
+impl PoseSource {
+    fn is_recorded(&self) -> bool {
+        *self == Self::Recorded
+    }
+}
+
 /// The parsed `manifest.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -75,6 +93,9 @@ pub struct Manifest {
     /// Split name → its counts. Every record names one of these splits.
     pub splits: BTreeMap<String, SplitCounts>,
     pub occupancy: OccupancyFiles,
+    /// Where the poses come from; absent (recorded) in most datasets.
+    #[serde(default, skip_serializing_if = "PoseSource::is_recorded")]
+    pub poses: PoseSource,
 }
 
 impl Manifest {

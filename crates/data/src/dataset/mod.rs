@@ -26,7 +26,7 @@ pub use depth::{DEPTH_DIR, NO_SURFACE_MM, metres_to_millimetres, millimetres_to_
 pub use error::{DatasetError, Location};
 pub use fingerprint::Fingerprint;
 pub use manifest::{
-    Counts, DEPTH_VERSION, FORMAT_NAME, FORMAT_VERSION, Generator, Manifest, OccupancyFiles,
+    Counts, DEPTH_VERSION, FORMAT_NAME, FORMAT_VERSION, Generator, Manifest, OccupancyFiles, PoseSource,
     READABLE_VERSIONS, SplitCounts,
 };
 pub use reader::{Dataset, RecordReader};

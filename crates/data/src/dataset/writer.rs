@@ -13,7 +13,7 @@ use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 
 use super::depth::{DEPTH_DIR, encode_millimetres, encode_png};
 use super::error::{DatasetError, Location};
-use super::manifest::{Counts, FORMAT_NAME, FORMAT_VERSION, Generator, Manifest, SplitCounts};
+use super::manifest::{Counts, FORMAT_NAME, FORMAT_VERSION, Generator, Manifest, PoseSource, SplitCounts};
 use super::reader::Dataset;
 use super::records::{EpisodeRecord, QaRecord, Record, RecordRules, is_relative_inside, is_safe_name};
 use super::shard::ShardSetWriter;
@@ -88,6 +88,8 @@ pub struct DatasetWriter {
     frames: AtomicU64,
     /// Depth files written or copied.
     depth: AtomicU64,
+    /// The manifest's `poses`.
+    poses: PoseSource,
 }
 
 impl DatasetWriter {
@@ -142,6 +144,7 @@ impl DatasetWriter {
             counts: Counts::default(),
             frames: AtomicU64::new(0),
             depth: AtomicU64::new(0),
+            poses: PoseSource::Recorded,
         })
     }
 
@@ -313,6 +316,11 @@ impl DatasetWriter {
         Ok(())
     }
 
+    /// Records in the manifest where the poses come from ([`PoseSource::Recorded`] unless set).
+    pub fn set_pose_source(&mut self, poses: PoseSource) {
+        self.poses = poses;
+    }
+
     /// Appends an occupancy grid; returns the sample index for a step's `occupancy`.
     pub fn add_occupancy(&mut self, grid: &OccupancyGrid) -> Result<u64, DatasetError> {
         let sample = self.files_mut().occupancy.append(grid)?;
@@ -384,6 +392,7 @@ impl DatasetWriter {
             counts: self.counts,
             splits: std::mem::take(&mut self.splits),
             occupancy,
+            poses: self.poses,
         };
         let manifest_path = self.staging.join(MANIFEST_FILE);
         let text = serde_json::to_string_pretty(&manifest).expect("a manifest always encodes");
