@@ -6,37 +6,31 @@
 use std::path::Path;
 
 use data::dataset::{Dataset, EpisodeRecord, PoseSource, TaskKind, validate};
-use data::import::streamvln::{StreamVlnConfig, import};
+use data::import::streamvln::{SourceWalk, StreamVlnConfig, import, write_source};
 use data::pose::Pose2;
 use data::trajectory::Trajectory;
-use image::{Rgb, RgbImage};
 use serde_json::{Value, json};
 
-/// Writes a StreamVLN folder at `src`: one annotation per `(video, instructions, actions)`, with
-/// one 64 × 48 JPEG frame per action (`frames` overrides the count for one video).
-fn write_source(src: &Path, annotations: &[Value], frames: Option<(&str, usize)>) {
-    for a in annotations {
-        let video = a["video"].as_str().unwrap();
-        let dir = src.join(video).join("rgb");
-        std::fs::create_dir_all(&dir).unwrap();
-        let count = match frames {
-            Some((v, n)) if v == video => n,
-            _ => a["actions"].as_array().unwrap().len(),
-        };
-        for k in 0..count {
-            let image = RgbImage::from_fn(64, 48, |u, v| Rgb([(u * 4) as u8, (v * 5) as u8, (k * 20) as u8]));
-            image.save(dir.join(format!("{k:03}.jpg"))).unwrap();
-        }
-    }
-    std::fs::write(src.join("annotations.json"), serde_json::to_string(annotations).unwrap()).unwrap();
-}
+const WALKS: [SourceWalk; 2] = [
+    SourceWalk {
+        video: "images/sceneA_r2r_000007",
+        instructions: &["Walk ahead and turn left.", "Go forward, then left."],
+        actions: &[-1, 1, 1, 2, 2, 1, 1, 3],
+    },
+    SourceWalk {
+        video: "images/sceneB_r2r_000008",
+        instructions: &["Go straight."],
+        actions: &[-1, 1, 1, 1, 1],
+    },
+];
 
-fn annotations() -> Vec<Value> {
-    vec![
-        json!({"id": 7, "video": "images/sceneA_r2r_000007", "instructions": ["Walk ahead and turn left.", "Go forward, then left."],
-               "actions": [-1, 1, 1, 2, 2, 1, 1, 3]}),
-        json!({"id": 8, "video": "images/sceneB_r2r_000008", "instructions": "Go straight.", "actions": [-1, 1, 1, 1, 1]}),
-    ]
+/// `walks` at `src` in 64 × 48 frames, with `edit` applied to `annotations.json`.
+fn write(src: &Path, walks: &[SourceWalk], edit: impl FnOnce(&mut Vec<Value>)) {
+    write_source(src, walks, [64, 48]).unwrap();
+    let path = src.join("annotations.json");
+    let mut annotations: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    edit(&mut annotations);
+    std::fs::write(&path, serde_json::to_string(&annotations).unwrap()).unwrap();
 }
 
 fn episodes(out: &Path) -> Vec<EpisodeRecord> {
@@ -47,8 +41,14 @@ fn episodes(out: &Path) -> Vec<EpisodeRecord> {
 fn a_streamvln_folder_imports_with_integrated_poses_and_resampled_labels() {
     let tmp = tempfile::tempdir().unwrap();
     let (src, out) = (tmp.path().join("src"), tmp.path().join("out"));
-    write_source(&src, &annotations(), None);
-    let config = StreamVlnConfig { width: 32, height: 32, ..StreamVlnConfig::default() };
+    // StreamVLN writes a single instruction as a string too.
+    write(&src, &WALKS, |a| a[1]["instructions"] = json!("Go straight."));
+    let config = StreamVlnConfig {
+        width: 32,
+        height: 32,
+        val_scenes: vec!["sceneB".into()],
+        ..StreamVlnConfig::default()
+    };
     let summary = import(&src, &out, &config, false).unwrap();
     assert_eq!(
         (summary.episodes, summary.steps, summary.frames, summary.annotated_steps),
@@ -69,12 +69,14 @@ fn a_streamvln_folder_imports_with_integrated_poses_and_resampled_labels() {
             .map(|e| (e.episode_id.as_str(), e.scene_id.as_str(), e.instruction.as_str()))
             .collect::<Vec<_>>(),
         [
-            ("sceneA_r2r_000007-7-i0", "sceneA", "Walk ahead and turn left."),
-            ("sceneA_r2r_000007-7-i1", "sceneA", "Go forward, then left."),
-            ("sceneB_r2r_000008-8-i0", "sceneB", "Go straight."),
+            ("sceneA_r2r_000007-0-i0", "sceneA", "Walk ahead and turn left."),
+            ("sceneA_r2r_000007-0-i1", "sceneA", "Go forward, then left."),
+            ("sceneB_r2r_000008-1-i0", "sceneB", "Go straight."),
         ]
     );
-    assert!(all.iter().all(|e| e.task == TaskKind::Vln && e.split == "train"));
+    assert!(all.iter().all(|e| e.task == TaskKind::Vln));
+    let splits: Vec<&str> = all.iter().map(|e| e.split.as_str()).collect();
+    assert_eq!(splits, ["train", "train", "val"], "sceneB is held out");
     // Both instructions of a walk share its frames.
     assert_eq!(all[0].steps[3].frames, all[1].steps[3].frames);
     // Poses by hand: two steps of 0.25 m, two 15° turns left, two steps along 30°, one turn right.
@@ -124,10 +126,8 @@ fn a_streamvln_folder_imports_with_integrated_poses_and_resampled_labels() {
 #[test]
 fn bad_annotations_name_the_file_episode_and_field_or_are_skipped() {
     let tmp = tempfile::tempdir().unwrap();
-    let mut bad = annotations();
-    bad[0]["actions"][4] = json!(7);
     let src = tmp.path().join("codes");
-    write_source(&src, &bad, None);
+    write(&src, &WALKS, |a| a[0]["actions"][4] = json!(7));
     let out = tmp.path().join("out");
     let err = import(&src, &out, &StreamVlnConfig::default(), false).unwrap_err().to_string();
     assert!(
@@ -146,7 +146,8 @@ fn bad_annotations_name_the_file_episode_and_field_or_are_skipped() {
 
     // A frame missing from a video.
     let src = tmp.path().join("short");
-    write_source(&src, &annotations(), Some(("images/sceneB_r2r_000008", 4)));
+    write(&src, &WALKS, |_| {});
+    std::fs::remove_file(src.join("images/sceneB_r2r_000008/rgb/002.jpg")).unwrap();
     let err = import(&src, &tmp.path().join("short-out"), &StreamVlnConfig::default(), false)
         .unwrap_err()
         .to_string();
@@ -155,12 +156,12 @@ fn bad_annotations_name_the_file_episode_and_field_or_are_skipped() {
         "{err}"
     );
     // A stop before the end, and an entry without instructions.
-    let mut bad = annotations();
-    bad[1]["actions"][2] = json!(0);
-    bad[0].as_object_mut().unwrap().remove("instructions");
-    bad.push(json!({"video": "images/sceneC", "instructions": "Go.", "actions": [-1, 1]}));
     let src = tmp.path().join("stops");
-    write_source(&src, &bad, None);
+    let third = SourceWalk { video: "images/sceneC", instructions: &["Go."], actions: &[-1, 1] };
+    write(&src, &[WALKS[0], WALKS[1], third], |a| {
+        a[1]["actions"][2] = json!(0);
+        a[0].as_object_mut().unwrap().remove("instructions");
+    });
     let summary = import(&src, &tmp.path().join("stops-out"), &StreamVlnConfig::default(), true).unwrap();
     assert_eq!(summary.episodes, 1);
     let reasons: Vec<&str> = summary.skipped.iter().map(|(_, why)| why.as_str()).collect();

@@ -38,6 +38,9 @@ use crate::grid::GridSpec;
 use crate::pose::Pose2;
 use crate::trajectory::Trajectory;
 
+/// The split of `val_scenes`.
+const VAL: &str = "val";
+
 /// How a StreamVLN dataset becomes format v2 (`data import streamvln --config FILE`, TOML).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -56,10 +59,15 @@ pub struct StreamVlnConfig {
     /// `M` waypoints per trajectory, `spacing` metres apart.
     pub waypoints: usize,
     pub spacing: f64,
-    /// The split every episode goes to.
+    /// The split every episode goes to, but those of `val_scenes`.
     pub split: String,
+    /// Scenes whose episodes go to the `val` split (held-out scenes, as R2R's val-unseen).
+    pub val_scenes: Vec<String>,
     /// `true`: one episode per annotation, with its first instruction only.
     pub first_instruction_only: bool,
+    /// The occupancy grid the manifest declares (no step has a label); a training config's
+    /// `vqvae.model` must match it.
+    pub grid: GridSpec,
 }
 
 impl Default for StreamVlnConfig {
@@ -76,7 +84,9 @@ impl Default for StreamVlnConfig {
             waypoints: 8,
             spacing: 0.25,
             split: "train".into(),
+            val_scenes: Vec::new(),
             first_instruction_only: false,
+            grid: GridSpec::default(),
         }
     }
 }
@@ -105,7 +115,7 @@ impl Validate for StreamVlnConfig {
                 return Err(Invalid::new(key, "expected at least 1, got 0"));
             }
         }
-        Ok(())
+        self.grid.validate().map_err(|e| e.within("grid"))
     }
 }
 
@@ -341,10 +351,14 @@ pub fn import(
     let camera = camera(config, size);
     let spec = DatasetSpec {
         generator: Generator { name: "span-nav data import streamvln".into(), seed: 0 },
-        grid: GridSpec::default(),
+        grid: config.grid,
         cameras: vec![camera.clone()],
         trajectory_waypoints: config.waypoints,
-        splits: vec![config.split.clone()],
+        splits: if config.val_scenes.is_empty() || config.split == VAL {
+            vec![config.split.clone()]
+        } else {
+            vec![config.split.clone(), VAL.into()]
+        },
         samples_per_shard: 4096,
     };
     let mut writer = DatasetWriter::create(out, spec)?;
@@ -376,11 +390,12 @@ pub fn import(
         }
         let goal = episode.poses.last().map(|p| [p.x, p.y]);
         let count = if config.first_instruction_only { 1 } else { episode.instructions.len() };
+        let split = if config.val_scenes.contains(&episode.scene) { VAL } else { config.split.as_str() };
         for (i, instruction) in episode.instructions.iter().take(count).enumerate() {
             writer.add_episode(&EpisodeRecord {
                 episode_id: format!("{}-i{i}", episode.name),
                 scene_id: episode.scene.clone(),
-                split: config.split.clone(),
+                split: split.to_owned(),
                 task: TaskKind::Vln,
                 instruction: instruction.clone(),
                 goal,
@@ -392,6 +407,37 @@ pub fn import(
     }
     writer.finish()?;
     Ok(summary)
+}
+
+/// One walk of a StreamVLN folder, for [`write_source`].
+#[derive(Debug, Clone, Copy)]
+pub struct SourceWalk<'a> {
+    /// `images/<name>`, as StreamVLN's generator names videos.
+    pub video: &'a str,
+    pub instructions: &'a [&'a str],
+    /// With StreamVLN's leading placeholder (−1).
+    pub actions: &'a [i64],
+}
+
+/// Writes a StreamVLN folder at `dir` as StreamVLN's generator lays one out: `annotations.json`
+/// and one JPEG frame (`width` × `height`, a gradient that changes from frame to frame) per entry
+/// of each walk's `actions` under `<video>/rgb/NNN.jpg`. For tests and trying the importer.
+pub fn write_source(dir: &Path, walks: &[SourceWalk], [width, height]: [u32; 2]) -> std::io::Result<()> {
+    let mut annotations = Vec::new();
+    for (id, walk) in walks.iter().enumerate() {
+        let frames = dir.join(walk.video).join("rgb");
+        std::fs::create_dir_all(&frames)?;
+        for k in 0..walk.actions.len() {
+            let image = RgbImage::from_fn(width, height, |u, v| {
+                image::Rgb([(u * 255 / width) as u8, (v * 255 / height) as u8, (k * 37 % 256) as u8])
+            });
+            image.save(frames.join(format!("{k:03}.jpg"))).map_err(std::io::Error::other)?;
+        }
+        annotations.push(serde_json::json!({
+            "id": id, "video": walk.video, "instructions": walk.instructions, "actions": walk.actions,
+        }));
+    }
+    std::fs::write(dir.join("annotations.json"), serde_json::to_string_pretty(&annotations)?)
 }
 
 #[cfg(test)]
