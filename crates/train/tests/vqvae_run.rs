@@ -89,13 +89,7 @@ fn a_run_keeps_the_contract_and_resuming_continues_exactly() {
     fs::remove_dir_all(resumed.join("checkpoints/step-00000005")).unwrap();
     assert_eq!(records(&resumed, "train").len(), 5);
     run(&args(None, &resumed, Some(8), true)).unwrap();
-    let again = records(&resumed, "train");
-    assert_eq!(again.len(), train.len(), "no duplicated or missing records: {again:?}");
-    for (a, b) in train.iter().zip(&again) {
-        assert_eq!(a["step"], b["step"]);
-        let (x, y) = (a["loss"].as_f64().unwrap(), b["loss"].as_f64().unwrap());
-        assert!((x - y).abs() <= 1e-5 * x.abs().max(1.0), "step {}: {x} vs {y}", a["step"]);
-    }
+    assert_same_records(&train, &records(&resumed, "train"));
 
     // Killed before its first checkpoint (its metrics and report stay behind): `--resume` starts
     // it again from step 0 and ends as the uninterrupted run did.
@@ -103,13 +97,7 @@ fn a_run_keeps_the_contract_and_resuming_continues_exactly() {
     run(&args(Some(config.clone()), &restarted, Some(2), false)).unwrap();
     fs::remove_dir_all(restarted.join("checkpoints")).unwrap();
     run(&args(None, &restarted, Some(8), true)).unwrap();
-    let again = records(&restarted, "train");
-    assert_eq!(again.len(), train.len(), "the old records are gone: {again:?}");
-    for (a, b) in train.iter().zip(&again) {
-        assert_eq!(a["step"], b["step"]);
-        let (x, y) = (a["loss"].as_f64().unwrap(), b["loss"].as_f64().unwrap());
-        assert!((x - y).abs() <= 1e-5 * x.abs().max(1.0), "step {}: {x} vs {y}", a["step"]);
-    }
+    assert_same_records(&train, &records(&restarted, "train"));
 }
 
 #[test]
@@ -161,6 +149,16 @@ fn user_errors_name_what_is_wrong() {
     fs::write(&kept, fingerprint.to_string()).unwrap();
     let err = message(args(None, &out, Some(2), true));
     assert!(err.contains("dataset changed") && err.contains("episodes.jsonl has SHA-256"), "{err}");
+}
+
+/// `again` holds the records of `want`, no more and no fewer, each step's loss equal to 1e-5.
+fn assert_same_records(want: &[Value], again: &[Value]) {
+    assert_eq!(again.len(), want.len(), "no duplicated, stale or missing records: {again:?}");
+    for (a, b) in want.iter().zip(again) {
+        assert_eq!(a["step"], b["step"]);
+        let (x, y) = (a["loss"].as_f64().unwrap(), b["loss"].as_f64().unwrap());
+        assert!((x - y).abs() <= 1e-5 * x.abs().max(1.0), "step {}: {x} vs {y}", a["step"]);
+    }
 }
 
 /// Lines of `file` in the dataset `root`.
