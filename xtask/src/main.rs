@@ -3,8 +3,9 @@
 //! * `cargo xtask bench [-- CRITERION ARGS]`: runs every criterion benchmark of the workspace in
 //!   release mode, then prints one table of medians and throughputs read from criterion's
 //!   result files, so benchmark figures can be quoted from one run; then times the PyTorch twin
-//!   of each training step benchmarked (`scripts/vqvae_reference.py`, `scripts/stage_reference.py`,
-//!   run with `$PYTHON` or `python3`) and prints each backend's step as a ratio to it.
+//!   of each training and planning step benchmarked (`scripts/vqvae_reference.py`,
+//!   `scripts/stage_reference.py`, `scripts/plan_reference.py`, run with `$PYTHON` or `python3`)
+//!   and prints each backend's step as a ratio to it.
 //! * `cargo xtask demo`: the whole walk on the embedded default (`walk`), in release mode, each
 //!   step into its usual directory (`data/tiny`, `runs/vqvae`, `runs/vlm`, `runs/stage1`,
 //!   `runs/stage2`, `bundle`, `runs/eval-*`), then one summary; resumable, `--fresh` starts over.
@@ -179,8 +180,8 @@ struct Twin {
     args: Vec<String>,
 }
 
-/// The VQ-VAE step (`vqvae_step` bench) and the stage steps (`stage_step` bench), each model and
-/// stage.
+/// The VQ-VAE step (`vqvae_step` bench), the planning step (`span_nav_plan` bench, each model and
+/// token count) and the stage steps (`stage_step` bench), each model and stage.
 fn twins() -> Vec<Twin> {
     let mut twins = vec![Twin {
         what: "VQ-VAE step".into(),
@@ -188,6 +189,16 @@ fn twins() -> Vec<Twin> {
         script: "scripts/vqvae_reference.py",
         args: vec!["bench".into()],
     }];
+    for model in ["tiny", "2b_2layers"] {
+        for tokens in ["1", "150"] {
+            twins.push(Twin {
+                what: format!("planning step ({model}, N = {tokens})"),
+                prefix: format!("span_nav_plan_step/{model}_n{tokens}_"),
+                script: "scripts/plan_reference.py",
+                args: ["--model", model, "--tokens", tokens].map(String::from).into(),
+            });
+        }
+    }
     for model in ["tiny", "2b_2layer"] {
         for stage in ["1", "2"] {
             twins.push(Twin {

@@ -7,6 +7,9 @@
 //! VLM, 96 × 96 images, the tiny VQ-VAE) and a Qwen3-VL-2B-shaped model cut to 2 text and 2
 //! vision layers (hidden 2048 / 16 heads / 8 kv heads; vision hidden 1024; 224 × 224 images;
 //! the vocabulary cut to 1024, which planning never reads beyond the prompt).
+//!
+//! `python3 scripts/plan_reference.py --model tiny --tokens 1` times the same step in PyTorch;
+//! `cargo xtask bench -- span_nav_plan` runs both and prints the ratios.
 
 use std::hint::black_box;
 
@@ -101,7 +104,7 @@ fn plan(c: &mut Criterion) {
                 session.step(&frame(shape.image, shape.patch, k, &device), &suffix).expect("plans");
             }
             let next = frame(shape.image, shape.patch, 99, &device);
-            group.bench_function(format!("{}_n{n}", shape.name), |b| {
+            group.bench_function(format!("{}_n{n}_flex", shape.name), |b| {
                 b.iter(|| black_box(session.step(&next, &suffix).expect("plans").trajectory))
             });
         }
