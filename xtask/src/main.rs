@@ -4,7 +4,8 @@
 //!   release mode, then prints one table of medians and throughputs read from criterion's
 //!   result files, so benchmark figures can be quoted from one run; then times the PyTorch twin
 //!   of each training and planning step benchmarked (`scripts/vqvae_reference.py`,
-//!   `scripts/stage_reference.py`, `scripts/plan_reference.py`, run with `$PYTHON` or `python3`)
+//!   `scripts/stage_reference.py`, `scripts/plan_reference.py`, `scripts/decoder_reference.py`,
+//!   run with `$PYTHON` or `python3`)
 //!   and prints each backend's step as a ratio to it.
 //! * `cargo xtask demo`: the whole walk on the embedded default (`walk`), in release mode, each
 //!   step into its usual directory (`data/tiny`, `runs/vqvae`, `runs/vlm`, `runs/stage1`,
@@ -180,8 +181,9 @@ struct Twin {
     args: Vec<String>,
 }
 
-/// The VQ-VAE step (`vqvae_step` bench), the planning step (`span_nav_plan` bench, each model and
-/// token count) and the stage steps (`stage_step` bench), each model and stage.
+/// The VQ-VAE step (`vqvae_step` bench), the decoder's prefill and decoding step
+/// (`qwen3vl_decoder`), the planning step (`span_nav_plan`, each model and token count) and the
+/// stage steps (`stage_step`, each model and stage).
 fn twins() -> Vec<Twin> {
     let mut twins = vec![Twin {
         what: "VQ-VAE step".into(),
@@ -189,6 +191,14 @@ fn twins() -> Vec<Twin> {
         script: "scripts/vqvae_reference.py",
         args: vec!["bench".into()],
     }];
+    for (what, bench) in [("prefill", "prefill_256_"), ("decode", "decode_step_after_256_")] {
+        twins.push(Twin {
+            what: format!("decoder {what} (2B layers)"),
+            prefix: format!("qwen3vl_decoder_2b_2layers/{bench}"),
+            script: "scripts/decoder_reference.py",
+            args: ["--what", what].map(String::from).into(),
+        });
+    }
     for model in ["tiny", "2b_2layers"] {
         for tokens in ["1", "150"] {
             twins.push(Twin {

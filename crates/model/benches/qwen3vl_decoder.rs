@@ -2,6 +2,9 @@
 //! heads of 128, SwiGLU 6144, interleaved MRoPE) with 2 layers, on each backend compiled in:
 //! a 256-token prefill (tokens/s = 256 / time) and one KV-cached decoding step after it.
 //! The vocabulary is cut to 1024: the embedding lookup is not the decoder's cost.
+//!
+//! `python3 scripts/decoder_reference.py --what prefill|decode` times the same in PyTorch;
+//! `cargo xtask bench -- qwen3vl_decoder` runs both and prints the ratios.
 
 use std::hint::black_box;
 
