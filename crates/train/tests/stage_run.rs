@@ -94,7 +94,7 @@ fn train_records(out: &Path) -> Vec<Value> {
 }
 
 #[test]
-fn both_stages_keep_the_contract_and_every_loss_falls() {
+fn both_stages_keep_the_contract_and_every_loss_but_the_action_falls() {
     let _guard = serial();
     let tmp = tempfile::tempdir().unwrap();
     let config = write_config(tmp.path(), 80, "");
@@ -179,9 +179,12 @@ fn export_plans_like_the_run(run: &Path, bundle: &Path) -> model::span_nav::Bund
     };
     let plan = |m: &model::span_nav::SpanNav| {
         let views = frame(&burn::prelude::Device::flex());
-        model::span_nav::PlannerSession::new(m, vec![1, 2, 3], 0).step(&views, &[4]).unwrap().trajectory
+        let plan = model::span_nav::PlannerSession::new(m, vec![1, 2, 3], 0).step(&views, &[4]).unwrap();
+        (plan.trajectory, plan.stop_probability)
     };
-    let (a, b) = (plan(&loaded.model), plan(&trained));
+    let ((a, stop_a), (b, stop_b)) = (plan(&loaded.model), plan(&trained));
+    assert_eq!(stop_a.is_some(), loaded.config.span_nav.action_head.stop);
+    assert!(stop_a.zip(stop_b).is_none_or(|(x, y)| (x - y).abs() < 1e-5), "{stop_a:?} vs {stop_b:?}");
     assert_eq!(a.len(), 8);
     for (wa, wb) in a.iter().zip(&b) {
         for k in 0..3 {
@@ -192,21 +195,29 @@ fn export_plans_like_the_run(run: &Path, bundle: &Path) -> model::span_nav::Bund
 }
 
 #[test]
-fn a_multi_mode_head_trains_on_its_two_terms_and_exports() {
+fn a_head_with_modes_and_a_stop_output_trains_on_its_terms_and_exports() {
     let _guard = serial();
     let tmp = tempfile::tempdir().unwrap();
-    let config = write_config(tmp.path(), 6, "modes = 3\n[stage1.loss]\nother_modes = 0.1\n");
+    let config = write_config(tmp.path(), 6, "modes = 3\nstop = true\n[stage1.loss]\nother_modes = 0.1\n");
     let s1 = tmp.path().join("s1");
-    run(&args(StageKind::One, Some(config), &s1, None, None, false)).unwrap();
-    for record in train_records(&s1) {
-        // The scores' cross entropy over three modes starts near ln 3 and cannot be negative.
-        let mode = record["act_mode"].as_f64().unwrap();
-        assert!((0.0..5.0).contains(&mode), "{record}");
-        assert!(record["act"].as_f64().unwrap().is_finite());
+    let report = run(&args(StageKind::One, Some(config), &s1, None, None, false)).unwrap();
+    let records = train_records(&s1);
+    // The scores' cross entropy over three modes starts at ln 3 (scores near zero at
+    // initialisation), as the stop's binary cross entropy starts near ln 2.
+    let (mode, stop) = (records[0]["act_mode"].as_f64().unwrap(), records[0]["stop"].as_f64().unwrap());
+    assert!((mode - 3f64.ln()).abs() < 0.2 && (stop - 2f64.ln()).abs() < 0.3, "{}", records[0]);
+    for record in &records {
+        for term in ["act", "act_mode", "stop"] {
+            assert!(record[term].as_f64().is_some_and(|v| v.is_finite() && v >= 0.0), "{term}: {record}");
+        }
     }
+    assert!(report.val_stop.is_some_and(|v| v.is_finite() && v > 0.0), "{:?}", report.val_stop);
     let bundle = tmp.path().join("bundle");
     let loaded = export_plans_like_the_run(&s1, &bundle);
-    assert_eq!(loaded.config.span_nav.action_head.modes, 3);
+    assert_eq!(
+        (loaded.config.span_nav.action_head.modes, loaded.config.span_nav.action_head.stop),
+        (3, true)
+    );
     // A bundle config the model cannot be built from is refused before anything is built.
     let path = bundle.join(model::span_nav::bundle::SPAN_CONFIG);
     let text = fs::read_to_string(&path).unwrap().replace("\"modes\": 3", "\"modes\": 0");
