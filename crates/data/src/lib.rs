@@ -15,6 +15,7 @@ pub mod import;
 pub mod occupancy;
 pub mod planner;
 pub mod pose;
+pub mod progress;
 pub mod realworld;
 pub mod rng;
 pub mod trajectory;

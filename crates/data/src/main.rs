@@ -15,7 +15,6 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
 
 use data::generate::{DataConfig, generate};
 
@@ -140,13 +139,8 @@ fn import(format: ImportFormat, src: &Path, out: &Path, config: Option<&Path>, s
 
 fn run_generate(config_path: &Path, out: &Path) -> Result<()> {
     let config: DataConfig = data::config::load_toml(config_path)?;
-    let bar = ProgressBar::new(config.indoor_scenes as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} scenes, {per_sec}, ETA {eta}")
-            .expect("a valid template")
-            .progress_chars("=> "),
-    );
-    bar.set_message("generating");
+    let bar = data::progress::bar(config.indoor_scenes as u64, "scenes");
+    bar.set_prefix("generating");
     let start = std::time::Instant::now();
     let manifest = generate(&config, out, &|n| bar.set_position(n as u64))
         .with_context(|| format!("generating {} from {}", out.display(), config_path.display()))?;

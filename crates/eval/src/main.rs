@@ -24,7 +24,7 @@ use eval::dagger::{self, Round};
 use eval::episodes::read_episodes;
 use eval::metrics::{EpisodeMetrics, aggregate};
 use eval::open_loop;
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use model::backend::BackendKind;
 use model::span_nav::load_bundle;
 
@@ -222,10 +222,8 @@ fn run(cli: Cli) -> Result<()> {
                 load_bundle(&bundle, &device).with_context(|| format!("bundle {}", bundle.display()))?;
             let data = Dataset::open(&dataset)?;
             let records = open_loop::split_records(&data, &split, episodes)?;
-            let bar = ProgressBar::new(records.len() as u64).with_style(
-                ProgressStyle::with_template("{bar:30} {pos}/{len} episodes [{elapsed} < {eta}]")
-                    .expect("a valid template"),
-            );
+            let bar = data::progress::bar(records.len() as u64, "episodes");
+            bar.set_prefix("open loop");
             let report = open_loop::score(&split, &records, stop_distance, |episode| {
                 let plans = open_loop::plan_recorded(&loaded, &data, episode);
                 bar.inc(1);
@@ -293,10 +291,7 @@ fn run(cli: Cli) -> Result<()> {
 
 /// A progress bar over `total` closed-loop episodes, the last one's id as its message.
 fn episode_bar(total: usize) -> ProgressBar {
-    ProgressBar::new(total as u64).with_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {msg} [{elapsed} < {eta}]")
-            .expect("a valid template"),
-    )
+    data::progress::bar(total as u64, "episodes")
 }
 
 /// `--split`: one of the generated splits.
