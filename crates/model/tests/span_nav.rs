@@ -6,7 +6,7 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use model::occ_vqvae::model::VqVaeConfig;
 use model::qwen3vl::layers::to_host;
-use model::qwen3vl::{Qwen3VlConfig, Visual};
+use model::qwen3vl::{InputError, Qwen3VlConfig, Visual};
 use model::span_nav::{
     Forcing, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, PlannerSession, QaInput, SpanNav,
     SpanNavConfig, SpatialMode, load_bundle, save_bundle,
@@ -347,7 +347,7 @@ fn the_planner_session_keeps_history_and_replays_deterministically() {
     let p = plan.stop_probability.expect("a stop output");
     assert!((p - 1.0 / (1.0 + (-logit).exp())).abs() < 1e-6, "{p} against the logit {logit}");
     let err = PlannerSession::new(&model, vec![1], 0).step(&images(1, 0.0, &device), &[]).unwrap_err();
-    assert!(err.0.contains("one image per camera"), "{err}");
+    assert!(err.message().contains("one image per camera"), "{err}");
 }
 
 #[test]
@@ -355,24 +355,19 @@ fn bad_inputs_are_errors() {
     let device = Device::flex();
     let model = build(&config(), &device);
     let err = model.forward(&inputs(&model, &device), None, Forcing::Teacher).unwrap_err();
-    assert!(err.0.contains("teacher forcing needs"), "{err}");
+    assert!(err.message().contains("teacher forcing needs"), "{err}");
     let err =
         model.forward(&inputs(&model, &device), Some(&occupancy(vec![1, 0], 0, &device)), Forcing::Student);
-    assert!(err.unwrap_err().0.contains("increasing"));
+    assert!(err.unwrap_err().message().contains("increasing"));
     let mut bad = inputs(&model, &device);
     bad[0].frames[0].view = 5;
-    assert!(model.forward(&bad, None, Forcing::Student).unwrap_err().0.contains("camera 5"));
+    assert!(model.forward(&bad, None, Forcing::Student).unwrap_err().message().contains("camera 5"));
     let mut bad = inputs(&model, &device);
     bad[1].prefix.push(64);
-    assert!(model.forward(&bad, None, Forcing::Student).unwrap_err().0.contains("vocabulary"));
+    assert!(model.forward(&bad, None, Forcing::Student).unwrap_err().message().contains("vocabulary"));
     let wrong = Tensor::<4>::random([2, 4, 3, 3], Distribution::Default, &device);
-    assert!(
-        model
-            .forward(&inputs(&model, &device), None, Forcing::Latent(Box::new(wrong)))
-            .unwrap_err()
-            .0
-            .contains("z_in")
-    );
+    let err = model.forward(&inputs(&model, &device), None, Forcing::Latent(Box::new(wrong))).unwrap_err();
+    assert!(matches!(&err, InputError::Navigation(m) if m.contains("z_in")), "{err:?}");
 }
 
 /// A bundle is a function of the model: two saves of one model are byte-equal file by file, and

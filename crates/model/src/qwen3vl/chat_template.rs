@@ -122,6 +122,6 @@ impl ChatTemplate {
     }
 
     fn error(&self, e: &Error) -> InputError {
-        InputError::new(format!("{}: the chat template fails: {e:#}", self.path.display()))
+        InputError::text(format!("{}: the chat template fails: {e:#}", self.path.display()))
     }
 }

@@ -30,13 +30,64 @@ impl LoadError {
     }
 }
 
-/// Inputs that do not fit the model (token counts, grids, shapes).
+/// Inputs that do not fit the model, by what was wrong; each message names the input and what
+/// was expected.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{0}")]
-pub struct InputError(pub String);
+pub enum InputError {
+    /// Text the tokenizer or the chat template cannot turn into ids, or ids it cannot decode.
+    #[error("{0}")]
+    Text(String),
+    /// Token ids: the rows, the vocabulary, placeholders against the images and videos given.
+    #[error("{0}")]
+    Tokens(String),
+    /// An image the processor cannot take (empty, too small, too elongated).
+    #[error("{0}")]
+    Image(String),
+    /// A video the processor cannot take (no frames, frame sizes, frame rate, timestamps).
+    #[error("{0}")]
+    Video(String),
+    /// Patches and grids given to the vision tower.
+    #[error("{0}")]
+    Vision(String),
+    /// SPAN-Nav's inputs: rows, frames and cameras, forcing, latents.
+    #[error("{0}")]
+    Navigation(String),
+}
 
 impl InputError {
-    pub fn new(message: impl Into<String>) -> Self {
-        Self(message.into())
+    pub fn text(message: impl Into<String>) -> Self {
+        Self::Text(message.into())
+    }
+
+    pub fn tokens(message: impl Into<String>) -> Self {
+        Self::Tokens(message.into())
+    }
+
+    pub fn image(message: impl Into<String>) -> Self {
+        Self::Image(message.into())
+    }
+
+    pub fn video(message: impl Into<String>) -> Self {
+        Self::Video(message.into())
+    }
+
+    pub fn vision(message: impl Into<String>) -> Self {
+        Self::Vision(message.into())
+    }
+
+    pub fn navigation(message: impl Into<String>) -> Self {
+        Self::Navigation(message.into())
+    }
+
+    /// What was wrong, in words.
+    pub fn message(&self) -> &str {
+        match self {
+            Self::Text(m)
+            | Self::Tokens(m)
+            | Self::Image(m)
+            | Self::Video(m)
+            | Self::Vision(m)
+            | Self::Navigation(m) => m,
+        }
     }
 }

@@ -102,11 +102,13 @@ impl Qwen3Vl {
         let b = ids.len();
         let s = ids.first().map_or(0, Vec::len);
         if b == 0 || s == 0 || ids.iter().any(|r| r.len() != s) {
-            return Err(InputError::new("input_ids: expected one or more rows of the same non-zero length"));
+            return Err(InputError::tokens(
+                "input_ids: expected one or more rows of the same non-zero length",
+            ));
         }
         let vocab = self.config.text.vocab_size;
         if let Some(&bad) = ids.iter().flatten().find(|&&id| id as usize >= vocab) {
-            return Err(InputError::new(format!(
+            return Err(InputError::tokens(format!(
                 "input_ids: token {bad} is outside the vocabulary of {vocab}"
             )));
         }
@@ -134,7 +136,7 @@ impl Qwen3Vl {
             [("image", &image_rows, count(&image_out)), ("video", &video_rows, count(&video_out))]
         {
             if rows.len() != features {
-                return Err(InputError::new(format!(
+                return Err(InputError::tokens(format!(
                     "{} {name} tokens in input_ids but {features} {name} features",
                     rows.len()
                 )));

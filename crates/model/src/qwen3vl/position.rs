@@ -69,11 +69,11 @@ pub fn rope_index(
                     _ => ("video frame", videos.next()),
                 };
                 let &[t, h, w] = grid.ok_or_else(|| {
-                    InputError::new(format!("row {row}: more {name} token runs than {name} grids"))
+                    InputError::tokens(format!("row {row}: more {name} token runs than {name} grids"))
                 })?;
                 let (gh, gw) = (h / m, w / m);
                 if len != t * gh * gw {
-                    return Err(InputError::new(format!(
+                    return Err(InputError::tokens(format!(
                         "row {row}: a run of {len} {name} tokens at position {start}, but its grid [{t}, {h}, {w}] \
                          gives {} tokens",
                         t * gh * gw
@@ -99,7 +99,7 @@ pub fn rope_index(
     }
     let unused = images.count() + videos.count();
     if unused > 0 {
-        return Err(InputError::new(format!("{unused} image or video grids have no tokens in the input")));
+        return Err(InputError::tokens(format!("{unused} image or video grids have no tokens in the input")));
     }
     Ok(RopeIndex { positions, deltas })
 }
@@ -136,9 +136,9 @@ mod tests {
         let r = rope_index(&ids, &[], &[[2, 2, 2]], TOKENS).unwrap();
         assert_eq!(r.positions[0][0], vec![0, 1, 2, 3, 4]);
         let err = rope_index(&[vec![1, 9, 9, 2]], &[[1, 4, 6]], &[], TOKENS).unwrap_err();
-        assert!(err.0.contains("run of 2 image tokens"), "{err}");
+        assert!(err.message().contains("run of 2 image tokens"), "{err}");
         let err = rope_index(&[vec![1, 2]], &[[1, 2, 2]], &[], TOKENS).unwrap_err();
-        assert!(err.0.contains("no tokens"), "{err}");
+        assert!(err.message().contains("no tokens"), "{err}");
     }
 
     #[test]

@@ -209,7 +209,7 @@ pub fn smart_resize(
         w_bar = (w * beta / f).ceil() as usize * factor;
     }
     if h_bar == 0 || w_bar == 0 {
-        return Err(InputError::new(format!(
+        return Err(InputError::image(format!(
             "a {height}×{width} image resizes to {h_bar}×{w_bar}: raise min_pixels"
         )));
     }
@@ -219,11 +219,11 @@ pub fn smart_resize(
 /// Sizes must be non-zero with an aspect ratio of at most 200, as transformers requires.
 pub(super) fn check_aspect(height: usize, width: usize) -> Result<(), InputError> {
     if height == 0 || width == 0 {
-        return Err(InputError::new(format!("an image of {height}×{width} pixels is empty")));
+        return Err(InputError::image(format!("an image of {height}×{width} pixels is empty")));
     }
     let ratio = height.max(width) as f64 / height.min(width) as f64;
     if ratio > 200.0 {
-        return Err(InputError::new(format!(
+        return Err(InputError::image(format!(
             "absolute aspect ratio must be smaller than 200, got {ratio} ({height}×{width})"
         )));
     }
@@ -333,7 +333,7 @@ impl ImageProcessor {
             let (w, h) = image.dimensions();
             let (rh, rw) = self
                 .resized_size(h as usize, w as usize)
-                .map_err(|e| InputError::new(format!("image {i}: {e}")))?;
+                .map_err(|e| InputError::image(format!("image {i}: {e}")))?;
             let resized = resize_bicubic_antialias(image, rh as u32, rw as u32);
             let frames = vec![&resized; self.config.temporal_patch_size];
             let (values, grid) = self.config.patchify(&frames);

@@ -41,7 +41,7 @@ pub fn expand_placeholders(
         (VIDEO_PAD, text.matches(VIDEO_PAD).count(), videos.len(), "videos"),
     ] {
         if found != given {
-            return Err(InputError::new(format!(
+            return Err(InputError::tokens(format!(
                 "the prompt has {found} {token} placeholders but {given} {what} are given"
             )));
         }
@@ -64,7 +64,7 @@ pub fn expand_placeholders(
             let video = videos.next().expect("counted above");
             let [t, h, w] = video.grid;
             if video.timestamps.len() != t {
-                return Err(InputError::new(format!(
+                return Err(InputError::video(format!(
                     "a video of {t} temporal patches has {} timestamps",
                     video.timestamps.len()
                 )));
@@ -109,7 +109,7 @@ impl Processor {
             .iter()
             .enumerate()
             .map(|(i, v)| {
-                self.video_processor.preprocess(v).map_err(|e| InputError::new(format!("video {i}: {e}")))
+                self.video_processor.preprocess(v).map_err(|e| InputError::video(format!("video {i}: {e}")))
             })
             .collect::<Result<_, _>>()?;
         let placeholders: Vec<VideoPlaceholder<'_>> = processed

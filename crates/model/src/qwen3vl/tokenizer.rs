@@ -31,7 +31,7 @@ impl Tokenizer {
         let encoding = self
             .inner
             .encode(text, true)
-            .map_err(|e| InputError::new(format!("{}: cannot encode the text: {e}", self.path.display())))?;
+            .map_err(|e| InputError::text(format!("{}: cannot encode the text: {e}", self.path.display())))?;
         Ok(encoding.get_ids().to_vec())
     }
 
@@ -39,7 +39,7 @@ impl Tokenizer {
     pub fn decode(&self, ids: &[u32], skip_special_tokens: bool) -> Result<String, InputError> {
         self.inner
             .decode(ids, skip_special_tokens)
-            .map_err(|e| InputError::new(format!("{}: cannot decode the ids: {e}", self.path.display())))
+            .map_err(|e| InputError::text(format!("{}: cannot decode the ids: {e}", self.path.display())))
     }
 
     /// The id of a token (special or not), if the vocabulary has it.

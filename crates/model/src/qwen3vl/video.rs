@@ -60,12 +60,12 @@ pub fn video_smart_resize(
     max_pixels: u64,
 ) -> Result<(usize, usize), InputError> {
     if frames < temporal {
-        return Err(InputError::new(format!(
+        return Err(InputError::video(format!(
             "a video needs at least temporal_patch_size = {temporal} frames, found {frames}"
         )));
     }
     if height == 0 || width == 0 {
-        return Err(InputError::new(format!("video frames of {height}×{width} pixels are empty")));
+        return Err(InputError::video(format!("video frames of {height}×{width} pixels are empty")));
     }
     let (mut height, mut width) = (height, width);
     if height < factor || width < factor {
@@ -126,12 +126,12 @@ impl VideoProcessor {
     /// with grid `[t, h, w]`.
     pub fn preprocess(&self, video: &Video) -> Result<ProcessedVideo, InputError> {
         if !(video.fps.is_finite() && video.fps > 0.0) {
-            return Err(InputError::new(format!("video fps must be positive, found {}", video.fps)));
+            return Err(InputError::video(format!("video fps must be positive, found {}", video.fps)));
         }
-        let first = video.frames.first().ok_or_else(|| InputError::new("a video has no frames"))?;
+        let first = video.frames.first().ok_or_else(|| InputError::video("a video has no frames"))?;
         let (w, h) = first.dimensions();
         if let Some(i) = video.frames.iter().position(|f| f.dimensions() != (w, h)) {
-            return Err(InputError::new(format!(
+            return Err(InputError::video(format!(
                 "video frame {i} is {}×{}, frame 0 is {h}×{w}: all frames must be of one size",
                 video.frames[i].height(),
                 video.frames[i].width()

@@ -159,20 +159,20 @@ impl VisionModel {
         let m = self.config.spatial_merge_size;
         let want_len = self.patch_embed.proj.weight.dims()[0];
         if patch_len != want_len {
-            return Err(InputError::new(format!(
+            return Err(InputError::vision(format!(
                 "pixel_values rows have {patch_len} values; expected C·T·P·P = {want_len}"
             )));
         }
         for (i, &[t, h, w]) in grids.iter().enumerate() {
             if t == 0 || h == 0 || w == 0 || h % m != 0 || w % m != 0 {
-                return Err(InputError::new(format!(
+                return Err(InputError::vision(format!(
                     "image_grid_thw row {i} = [{t}, {h}, {w}]: expected positive sizes with h and w multiples of {m}"
                 )));
             }
         }
         let total: usize = grids.iter().map(|g| g.iter().product::<usize>()).sum();
         if total != patches {
-            return Err(InputError::new(format!(
+            return Err(InputError::vision(format!(
                 "image_grid_thw covers {total} patches but pixel_values has {patches} rows"
             )));
         }

@@ -294,13 +294,13 @@ impl SpanNav {
         let m = self.vlm.config.vision.spatial_merge_size;
         let grids: Vec<[usize; 3]> = visuals.iter().flat_map(|v| v.grids.iter().copied()).collect();
         if let Some(g) = grids.iter().find(|g| g[0] != 1) {
-            return Err(InputError::new(format!(
+            return Err(InputError::navigation(format!(
                 "a navigation frame is one image: expected grid t = 1, got {g:?}"
             )));
         }
         if pooled.len() != visuals.len() || pooled.iter().zip(visuals).any(|(p, v)| p.len() != v.grids.len())
         {
-            return Err(InputError::new("one pooling flag per frame of every visual"));
+            return Err(InputError::navigation("one pooling flag per frame of every visual"));
         }
         if grids.is_empty() {
             return Ok(visuals.iter().map(|_| Vec::new()).collect());
@@ -376,7 +376,7 @@ impl SpanNav {
         let hidden = self.vlm.config.text.hidden_size;
         let views = self.config.views;
         if let Some((view, _)) = frames.iter().filter_map(|f| f.1).find(|&(view, _)| view >= views) {
-            return Err(InputError::new(format!(
+            return Err(InputError::navigation(format!(
                 "camera {view} of a frame, but the model has {views} views"
             )));
         }
@@ -399,7 +399,7 @@ impl SpanNav {
             for slot in row {
                 if let Slot::Text(id) = *slot {
                     if id as usize >= vocab {
-                        return Err(InputError::new(format!(
+                        return Err(InputError::navigation(format!(
                             "token {id} is outside the vocabulary of {vocab}"
                         )));
                     }
@@ -574,7 +574,7 @@ impl SpanNav {
     ) -> Result<NavOutput, InputError> {
         let b = inputs.len();
         if b == 0 {
-            return Err(InputError::new("a navigation batch needs at least one row"));
+            return Err(InputError::navigation("a navigation batch needs at least one row"));
         }
         if let Some(o) = occupancy {
             let dims = o.grids.dims();
@@ -582,7 +582,7 @@ impl SpanNav {
                 || o.rows.windows(2).any(|w| w[0] >= w[1])
                 || o.rows.iter().any(|&r| r >= b)
             {
-                return Err(InputError::new(format!(
+                return Err(InputError::navigation(format!(
                     "occupancy: {} grids for rows {:?} of a batch of {b} (rows must be increasing and < {b})",
                     dims[0], o.rows
                 )));
@@ -623,7 +623,7 @@ impl SpanNav {
         let teacher = match (&forcing, self.config.cot) {
             (Forcing::Teacher, true) => {
                 let Some(o) = occupancy.filter(|o| o.rows.len() == b) else {
-                    return Err(InputError::new(
+                    return Err(InputError::navigation(
                         "teacher forcing needs ground-truth occupancy for every row",
                     ));
                 };
@@ -671,7 +671,7 @@ impl SpanNav {
             Some(z_in) => {
                 let want = [b, self.latent[0], self.latent[1], self.latent[2]];
                 if z_in.dims() != want {
-                    return Err(InputError::new(format!(
+                    return Err(InputError::navigation(format!(
                         "z_in: expected shape {want:?}, got {:?}",
                         z_in.dims()
                     )));
@@ -715,7 +715,7 @@ impl SpanNav {
     /// each frame's visual tokens; a row's last token is column `S - 1`.
     pub fn frame_rows(&self, inputs: &[FrameRow]) -> Result<RowStates, InputError> {
         if inputs.is_empty() || inputs.iter().any(|r| r.prefix.is_empty() && r.frames.is_empty()) {
-            return Err(InputError::new(
+            return Err(InputError::navigation(
                 "a batch of frame rows needs at least one row, each with text or frames",
             ));
         }
@@ -754,7 +754,7 @@ impl SpanNav {
         if inputs.is_empty()
             || inputs.iter().any(|q| q.answer.is_empty() || (q.question.is_empty() && q.frames.is_empty()))
         {
-            return Err(InputError::new(
+            return Err(InputError::navigation(
                 "a QA batch needs at least one row, each with a non-empty answer after a question or frames",
             ));
         }

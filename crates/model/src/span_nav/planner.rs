@@ -69,7 +69,7 @@ impl<'m> PlannerSession<'m> {
     pub fn step(&mut self, views: &Visual, suffix: &[u32]) -> Result<Plan, InputError> {
         let cameras = self.model.config.views;
         if views.grids.len() != cameras {
-            return Err(InputError::new(format!(
+            return Err(InputError::navigation(format!(
                 "a step needs one image per camera: expected {cameras}, got {}",
                 views.grids.len()
             )));
