@@ -7,8 +7,8 @@ use burn::prelude::*;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
-use data::config::{Invalid, Validate, require_finite};
 use serde::{Deserialize, Serialize};
+use span_config::{Invalid, Validate, require_finite};
 
 use crate::conv::{Conv, ConvConfig};
 use crate::norm::{Norm, NormConfig};

@@ -4,8 +4,8 @@
 
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
-use data::config::{Invalid, Validate, require_finite};
 use serde::{Deserialize, Serialize};
+use span_config::{Invalid, Validate, require_finite};
 
 use crate::loss::{bce_with_logits, lovasz_hinge};
 use crate::model::OccVqVae;
