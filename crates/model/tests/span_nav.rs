@@ -6,7 +6,7 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use model::occ_vqvae::model::VqVaeConfig;
 use model::qwen3vl::layers::to_host;
-use model::qwen3vl::{InputError, Qwen3VlConfig, Visual};
+use model::qwen3vl::{InputError, Qwen3VlConfig, SaveError, Visual};
 use model::span_nav::{
     Forcing, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, PlannerSession, QaInput, SpanNav,
     SpanNavConfig, SpatialMode, load_bundle, save_bundle,
@@ -393,6 +393,9 @@ fn a_bundle_is_byte_equal_across_saves_and_loads_back_the_same_planner() {
         let bytes: Vec<Vec<u8>> = dirs.iter().map(|d| std::fs::read(d.join(name)).unwrap()).collect();
         assert!(bytes.iter().all(|b| *b == bytes[0]), "{name:?} differs between saves");
     }
+    // A bundle directory that cannot be made is a write error naming it.
+    let err = save_bundle(&model, &vqvae(), &tokenizer, &tokenizer.join("bundle")).unwrap_err();
+    assert!(matches!(err, SaveError::Io { .. }) && err.to_string().contains("tokenizer.json"), "{err}");
     let loaded = load_bundle(&dirs[0], &device).unwrap();
     let plan =
         |m: &SpanNav| PlannerSession::new(m, vec![1, 2], 9).step(&images(2, 0.0, &device), &[3]).unwrap();

@@ -30,6 +30,26 @@ impl LoadError {
     }
 }
 
+/// Failures to write a model's files, naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum SaveError {
+    #[error("{}: cannot write: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    /// A tensor the weights format refuses (its shape or bytes), or the file's encoding.
+    #[error("{}: cannot write the weights: {message}", path.display())]
+    Weights { path: PathBuf, message: String },
+}
+
+impl SaveError {
+    pub fn io(path: &Path, source: std::io::Error) -> Self {
+        Self::Io { path: path.to_owned(), source }
+    }
+
+    pub fn weights(path: &Path, message: impl Into<String>) -> Self {
+        Self::Weights { path: path.to_owned(), message: message.into() }
+    }
+}
+
 /// Inputs that do not fit the model, by what was wrong; each message names the input and what
 /// was expected.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

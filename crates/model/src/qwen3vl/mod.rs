@@ -23,7 +23,7 @@ pub mod vision;
 
 pub use chat_template::{ChatOptions, ChatTemplate, Content, Message, Part};
 pub use config::{Qwen3VlConfig, TextConfig, VisionConfig};
-pub use error::{InputError, LoadError};
+pub use error::{InputError, LoadError, SaveError};
 pub use load::{Checkpoint, load_model_dir, load_weights};
 pub use model::{GenerateOptions, Qwen3Vl, Sampling, Visual};
 pub use preprocess::{ImageProcessor, PixelValues, VisionPreprocess};

@@ -9,7 +9,7 @@ use burn::prelude::*;
 use safetensors::Dtype;
 use safetensors::tensor::TensorView;
 
-use super::error::LoadError;
+use super::error::SaveError;
 use super::layers::to_host;
 use super::model::Qwen3Vl;
 
@@ -59,7 +59,7 @@ impl ModuleVisitor for Collector {
 }
 
 /// Writes `model`'s weights to `path` (one safetensors file).
-pub fn save_weights(model: &Qwen3Vl, path: &Path) -> Result<(), LoadError> {
+pub fn save_weights(model: &Qwen3Vl, path: &Path) -> Result<(), SaveError> {
     let v = &model.config.vision;
     let mut collector = Collector {
         path: Vec::new(),
@@ -70,8 +70,8 @@ pub fn save_weights(model: &Qwen3Vl, path: &Path) -> Result<(), LoadError> {
     let mut views = Vec::with_capacity(collector.tensors.len());
     for (name, shape, bytes) in &collector.tensors {
         let view = TensorView::new(Dtype::F32, shape.clone(), bytes)
-            .map_err(|e| LoadError::safetensors(path, format!("`{name}`: {e}")))?;
+            .map_err(|e| SaveError::weights(path, format!("`{name}`: {e}")))?;
         views.push((name.clone(), view));
     }
-    safetensors::serialize_to_file(views, None, path).map_err(|e| LoadError::safetensors(path, e.to_string()))
+    safetensors::serialize_to_file(views, None, path).map_err(|e| SaveError::weights(path, e.to_string()))
 }

@@ -22,7 +22,9 @@ use super::config::SpanNavConfig;
 use super::model::{SpanNav, SpatialModules};
 use super::projector::ActionHead;
 use crate::qwen3vl::load::{Checkpoint, load_weights};
-use crate::qwen3vl::{ImageProcessor, LoadError, Qwen3VlConfig, Tokenizer, VisionPreprocess, save_weights};
+use crate::qwen3vl::{
+    ImageProcessor, LoadError, Qwen3VlConfig, SaveError, Tokenizer, VisionPreprocess, save_weights,
+};
 
 pub const VLM_CONFIG: &str = "config.json";
 pub const VLM_WEIGHTS: &str = "model.safetensors";
@@ -101,11 +103,11 @@ pub fn save_bundle(
     vqvae: &VqVaeConfig,
     tokenizer: &Path,
     dir: &Path,
-) -> Result<(), LoadError> {
-    std::fs::create_dir_all(dir).map_err(|e| LoadError::io(dir, e))?;
+) -> Result<(), SaveError> {
+    std::fs::create_dir_all(dir).map_err(|e| SaveError::io(dir, e))?;
     let write = |name: &str, text: String| {
         let path = dir.join(name);
-        std::fs::write(&path, text).map_err(|e| LoadError::io(&path, e))
+        std::fs::write(&path, text).map_err(|e| SaveError::io(&path, e))
     };
     let json = |v: &serde_json::Value| serde_json::to_string_pretty(v).expect("JSON values serialise");
     write(VLM_CONFIG, json(&model.vlm.config.to_json()))?;
@@ -117,9 +119,9 @@ pub fn save_bundle(
     // entry keeps the file a function of the weights, so equal models give byte-equal bundles.
     let mut store =
         SafetensorsStore::from_file(&path).overwrite(true).clear_metadata().metadata("producer", "span-nav");
-    heads(model).save_into(&mut store).map_err(|e| LoadError::safetensors(&path, e.to_string()))?;
+    heads(model).save_into(&mut store).map_err(|e| SaveError::weights(&path, e.to_string()))?;
     let target = dir.join(TOKENIZER);
-    std::fs::copy(tokenizer, &target).map_err(|e| LoadError::io(tokenizer, e))?;
+    std::fs::copy(tokenizer, &target).map_err(|e| SaveError::io(&target, e))?;
     Ok(())
 }
 
