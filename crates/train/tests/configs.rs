@@ -56,6 +56,10 @@ fn the_small_config_is_the_tiny_model_with_longer_schedules_and_larger_batches()
     assert_eq!(small.vlm.weights.as_deref(), Some(Path::new("runs/small/vlm")));
     assert_eq!(tiny.vlm.weights.as_deref(), Some(Path::new("runs/vlm")));
     small.vlm.weights = tiny.vlm.weights.clone();
+    // The stop output, measured on the small world (docs/evaluation.md); the demo keeps the plan's
+    // length as its stop.
+    assert!(small.span_nav.action_head.stop && !tiny.span_nav.action_head.stop);
+    small.span_nav.action_head.stop = false;
     let (w, t) = (&mut small.vlm_pretrain, &tiny.vlm_pretrain);
     assert!(w.steps > t.steps);
     (w.steps, w.batch_size, w.qa_batch_size, w.grounding_batch_size, w.checkpoint_every) =
