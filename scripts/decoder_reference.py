@@ -15,14 +15,16 @@ CPU, no gradients.
 """
 import argparse
 import json
-import statistics
+import os
 import sys
-import time
 
 import torch
 from transformers import Qwen3VLConfig, Qwen3VLForConditionalGeneration
 from transformers import logging as hf_logging
 from transformers.cache_utils import DynamicCache
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from timing import add_timing_arguments, time_steps  # noqa: E402
 
 SEQ = 256
 TEXT = {"vocab_size": 1024, "hidden_size": 2048, "intermediate_size": 6144, "num_hidden_layers": 2,
@@ -59,15 +61,7 @@ def main(args):
                            use_cache=True).last_hidden_state
                 cache.crop(-1)
                 return out
-        times = []
-        for i in range(args.warmup + args.steps):
-            start = time.perf_counter()
-            step()
-            elapsed = time.perf_counter() - start
-            if i >= args.warmup:
-                times.append(elapsed)
-            print(f"step {i}{' (warm-up)' if i < args.warmup else ''}: {1000 * elapsed:.2f} ms", file=sys.stderr)
-    median = statistics.median(times)
+        _, median, _ = time_steps(step, args.warmup, args.steps)
     tokens = SEQ if args.what == "prefill" else 1
     print(json.dumps({"framework": "pytorch", "torch": torch.__version__, "what": args.what, "attn": args.attn,
                       "threads": torch.get_num_threads(), "median_ms_per_step": round(1000 * median, 3),
@@ -77,10 +71,7 @@ def main(args):
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--what", choices=["prefill", "decode"], default="prefill")
-    parser.add_argument("--threads", type=int, default=0, help="torch.set_num_threads (0: torch's default)")
-    parser.add_argument("--steps", type=int, default=20)
-    parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--attn", choices=["sdpa", "eager"], default="sdpa", help="transformers' attention")
+    add_timing_arguments(parser)
     args = parser.parse_args()
     hf_logging.set_verbosity_error()
     main(args)

@@ -25,9 +25,7 @@ both with a vocabulary of 1024.
 import argparse
 import json
 import os
-import statistics
 import sys
-import time
 
 import torch
 from transformers import Qwen3VLConfig
@@ -36,6 +34,7 @@ from transformers.cache_utils import DynamicCache
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from stage_reference import SpanNav, pool_matrix  # noqa: E402
+from timing import add_timing_arguments, time_steps  # noqa: E402
 
 MARKERS = {"image_token_id": 1000, "video_token_id": 1001, "vision_start_token_id": 1002,
            "vision_end_token_id": 1003, "tie_word_embeddings": True}
@@ -117,33 +116,23 @@ def main(args):
     v = vlm.vision_config
     patches = (image // v.patch_size) ** 2
     frame = lambda: torch.randn(patches, v.in_channels * v.temporal_patch_size * v.patch_size ** 2)
-    times = []
     with torch.no_grad():
         for _ in range(10):
             session.step(frame())
         pixels = frame()
-        for i in range(args.warmup + args.steps):
-            start = time.perf_counter()
-            trajectory, _ = session.step(pixels)
-            elapsed = time.perf_counter() - start
-            if i >= args.warmup:
-                times.append(elapsed)
-            print(f"step {i}{' (warm-up)' if i < args.warmup else ''}: {1000 * elapsed:.1f} ms", file=sys.stderr)
+        (trajectory, _), median, fastest = time_steps(lambda: session.step(pixels), args.warmup, args.steps)
     assert trajectory.shape == (1, 8, 3)
     print(json.dumps({"framework": "pytorch", "torch": torch.__version__, "model": args.model, "tokens": args.tokens,
                       "attn": args.attn, "threads": torch.get_num_threads(),
-                      "median_ms_per_step": round(1000 * statistics.median(times), 2),
-                      "min_ms_per_step": round(1000 * min(times), 2), "steps": args.steps}))
+                      "median_ms_per_step": round(1000 * median, 2), "min_ms_per_step": round(1000 * fastest, 2),
+                      "steps": args.steps}))
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", choices=sorted(SHAPES), default="tiny")
     parser.add_argument("--tokens", type=int, default=1, help="N, the spatial tokens")
-    parser.add_argument("--threads", type=int, default=0, help="torch.set_num_threads (0: torch's default)")
-    parser.add_argument("--steps", type=int, default=20)
-    parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--attn", choices=["sdpa", "eager"], default="sdpa", help="transformers' attention")
+    add_timing_arguments(parser)
     args = parser.parse_args()
     hf_logging.set_verbosity_error()
     main(args)
