@@ -25,6 +25,7 @@
 use std::path::{Path, PathBuf};
 
 use image::RgbImage;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -288,10 +289,11 @@ fn load(
             ),
         ));
     }
+    // Decoded in parallel (rayon's pool), checked in order.
+    let decoded: Vec<_> = files.par_iter().map(|file| image::open(file).map(|i| i.into_rgb8())).collect();
     let mut frames = Vec::with_capacity(files.len());
-    for file in &files {
-        let image =
-            image::open(file).map_err(|e| fail("video", format!("{}: {e}", file.display())))?.into_rgb8();
+    for (file, image) in files.iter().zip(decoded) {
+        let image = image.map_err(|e| fail("video", format!("{}: {e}", file.display())))?;
         let dims = [image.width(), image.height()];
         match size {
             Some(first) if *first != dims => {
@@ -364,10 +366,13 @@ pub fn import(
     let mut writer = DatasetWriter::create(out, spec)?;
     writer.set_pose_source(PoseSource::IntegratedFromActions);
     for episode in loaded {
-        let mut paths = Vec::with_capacity(episode.frames.len());
-        for (k, frame) in episode.frames.into_iter().enumerate() {
-            paths.push(writer.write_frame(&episode.name, k, 0, &fit_to_camera(frame, &camera))?);
-        }
+        // Resized and encoded in parallel (the writer takes frames from several threads).
+        let paths = episode
+            .frames
+            .into_par_iter()
+            .enumerate()
+            .map(|(k, frame)| writer.write_frame(&episode.name, k, 0, &fit_to_camera(frame, &camera)))
+            .collect::<Result<Vec<_>, _>>()?;
         summary.frames += paths.len();
         let mut steps = Vec::with_capacity(paths.len());
         for (k, path) in paths.into_iter().enumerate() {
