@@ -155,6 +155,13 @@ fn bad_annotations_name_the_file_episode_and_field_or_are_skipped() {
         err.contains("sceneB_r2r_000008") && err.contains("`video`") && err.contains("4 frames"),
         "{err}"
     );
+    // The first walk was written before the second failed: nothing of it is left behind.
+    let left: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.contains("short-out"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
     // A stop before the end, and an entry without instructions.
     let src = tmp.path().join("stops");
     let third = SourceWalk { video: "images/sceneC", instructions: &["Go."], actions: &[-1, 1] };

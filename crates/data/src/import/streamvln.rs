@@ -31,7 +31,7 @@ use serde_json::Value;
 
 use super::{ImportSummary, fit_to_camera};
 use crate::camera::{CameraMount, CameraSpec};
-use crate::config::{Invalid, Validate, require_positive};
+use crate::config::{Invalid, Validate, require_positive_all};
 use crate::dataset::{
     DatasetError, DatasetSpec, DatasetWriter, EpisodeRecord, Generator, PoseSource, StepRecord, TaskKind,
 };
@@ -94,15 +94,13 @@ impl Default for StreamVlnConfig {
 
 impl Validate for StreamVlnConfig {
     fn validate(&self) -> Result<(), Invalid> {
-        for (key, value) in [
+        require_positive_all(&[
             ("forward", self.forward),
             ("turn_degrees", self.turn_degrees),
+            ("hfov_degrees", self.hfov_degrees),
             ("camera_height", self.camera_height),
             ("spacing", self.spacing),
-        ] {
-            require_positive(key, value)?;
-        }
-        require_positive("hfov_degrees", self.hfov_degrees)?;
+        ])?;
         if self.hfov_degrees >= 180.0 {
             return Err(Invalid::new(
                 "hfov_degrees",
@@ -200,7 +198,7 @@ pub fn camera(config: &StreamVlnConfig, source: [u32; 2]) -> CameraSpec {
     camera
 }
 
-/// An annotation read and checked, its frames decoded.
+/// A walk (one annotation) read and checked, its frames decoded.
 struct Loaded {
     /// The frame key and episode-id stem (the video's name, made safe).
     name: String,
@@ -323,6 +321,87 @@ fn load(
     Ok(Loaded { name, scene, instructions, poses, frames })
 }
 
+/// The dataset writer at `out` and its camera, for frames of `size` pixels.
+fn create(
+    out: &Path,
+    config: &StreamVlnConfig,
+    size: [u32; 2],
+) -> Result<(DatasetWriter, CameraSpec), StreamVlnError> {
+    let camera = camera(config, size);
+    let spec = DatasetSpec {
+        generator: Generator { name: "span-nav data import streamvln".into(), seed: 0 },
+        grid: config.grid,
+        cameras: vec![camera.clone()],
+        trajectory_waypoints: config.waypoints,
+        splits: if config.val_scenes.is_empty() || config.split == VAL {
+            vec![config.split.clone()]
+        } else {
+            vec![config.split.clone(), VAL.into()]
+        },
+        samples_per_shard: 4096,
+    };
+    let mut writer = DatasetWriter::create(out, spec)?;
+    writer.set_pose_source(PoseSource::IntegratedFromActions);
+    Ok((writer, camera))
+}
+
+/// Writes `walk`'s frames and its episodes (one per instruction, or the first), counting them in
+/// `summary`.
+fn write_walk(
+    writer: &mut DatasetWriter,
+    camera: &CameraSpec,
+    walk: Loaded,
+    config: &StreamVlnConfig,
+    out: &Path,
+    summary: &mut ImportSummary,
+) -> Result<(), StreamVlnError> {
+    // Resized and encoded in parallel (the writer takes frames from several threads).
+    let paths = walk
+        .frames
+        .into_par_iter()
+        .enumerate()
+        .map(|(k, frame)| writer.write_frame(&walk.name, k, 0, &fit_to_camera(frame, camera)))
+        .collect::<Result<Vec<_>, _>>()?;
+    summary.frames += paths.len();
+    let mut steps = Vec::with_capacity(paths.len());
+    for (k, path) in paths.into_iter().enumerate() {
+        let pose = walk.poses[k];
+        let trajectory =
+            Trajectory::from_world_path(&pose, &walk.poses[k..], config.spacing, config.waypoints).map_err(
+                |e| StreamVlnError::File {
+                    path: out.to_owned(),
+                    message: format!("{}: step {k}: {e}", walk.name),
+                },
+            )?;
+        steps.push(StepRecord {
+            time: k as f64,
+            pose,
+            frames: vec![path],
+            depth: Vec::new(),
+            trajectory,
+            occupancy: None,
+            pedestrians: Vec::new(),
+        });
+    }
+    let goal = walk.poses.last().map(|p| [p.x, p.y]);
+    let count = if config.first_instruction_only { 1 } else { walk.instructions.len() };
+    let split = if config.val_scenes.contains(&walk.scene) { VAL } else { config.split.as_str() };
+    for (i, instruction) in walk.instructions.iter().take(count).enumerate() {
+        writer.add_episode(&EpisodeRecord {
+            episode_id: format!("{}-i{i}", walk.name),
+            scene_id: walk.scene.clone(),
+            split: split.to_owned(),
+            task: TaskKind::Vln,
+            instruction: instruction.clone(),
+            goal,
+            steps: steps.clone(),
+        })?;
+        summary.episodes += 1;
+        summary.steps += steps.len();
+    }
+    Ok(())
+}
+
 /// Imports the StreamVLN dataset in `src` into a new dataset at `out`. A bad annotation is an
 /// error naming it and its field, or, with `skip_bad`, a skip counted in the summary.
 pub fn import(
@@ -339,77 +418,25 @@ pub fn import(
         .map_err(|e| file_error(format!("expected a JSON list of annotations: {e}")))?;
     let mut summary = ImportSummary::default();
     let mut size = None;
-    let mut loaded = Vec::new();
+    // Made when the first walk has loaded: its frames' size gives the camera. Each walk is
+    // written as soon as it has loaded, so one walk's frames are in memory at a time.
+    let mut output: Option<(DatasetWriter, CameraSpec)> = None;
     for (index, value) in entries.into_iter().enumerate() {
-        match load(src, &annotations, index, value, config, &mut size) {
-            Ok(episode) => loaded.push(episode),
+        let walk = match load(src, &annotations, index, value, config, &mut size) {
+            Ok(walk) => walk,
             Err(StreamVlnError::Episode { episode, field, message, .. }) if skip_bad => {
                 summary.skipped.push((episode, format!("`{field}`: {message}")));
+                continue;
             }
             Err(e) => return Err(e),
-        }
+        };
+        let (writer, camera) = match &mut output {
+            Some(output) => output,
+            None => output.insert(create(out, config, size.expect("set by the walk that loaded"))?),
+        };
+        write_walk(writer, camera, walk, config, out, &mut summary)?;
     }
-    let Some(size) = size else { return Err(file_error("has no annotation to import".into())) };
-    let camera = camera(config, size);
-    let spec = DatasetSpec {
-        generator: Generator { name: "span-nav data import streamvln".into(), seed: 0 },
-        grid: config.grid,
-        cameras: vec![camera.clone()],
-        trajectory_waypoints: config.waypoints,
-        splits: if config.val_scenes.is_empty() || config.split == VAL {
-            vec![config.split.clone()]
-        } else {
-            vec![config.split.clone(), VAL.into()]
-        },
-        samples_per_shard: 4096,
-    };
-    let mut writer = DatasetWriter::create(out, spec)?;
-    writer.set_pose_source(PoseSource::IntegratedFromActions);
-    for episode in loaded {
-        // Resized and encoded in parallel (the writer takes frames from several threads).
-        let paths = episode
-            .frames
-            .into_par_iter()
-            .enumerate()
-            .map(|(k, frame)| writer.write_frame(&episode.name, k, 0, &fit_to_camera(frame, &camera)))
-            .collect::<Result<Vec<_>, _>>()?;
-        summary.frames += paths.len();
-        let mut steps = Vec::with_capacity(paths.len());
-        for (k, path) in paths.into_iter().enumerate() {
-            let pose = episode.poses[k];
-            let trajectory =
-                Trajectory::from_world_path(&pose, &episode.poses[k..], config.spacing, config.waypoints)
-                    .map_err(|e| StreamVlnError::File {
-                        path: out.to_owned(),
-                        message: format!("{}: step {k}: {e}", episode.name),
-                    })?;
-            steps.push(StepRecord {
-                time: k as f64,
-                pose,
-                frames: vec![path],
-                depth: Vec::new(),
-                trajectory,
-                occupancy: None,
-                pedestrians: Vec::new(),
-            });
-        }
-        let goal = episode.poses.last().map(|p| [p.x, p.y]);
-        let count = if config.first_instruction_only { 1 } else { episode.instructions.len() };
-        let split = if config.val_scenes.contains(&episode.scene) { VAL } else { config.split.as_str() };
-        for (i, instruction) in episode.instructions.iter().take(count).enumerate() {
-            writer.add_episode(&EpisodeRecord {
-                episode_id: format!("{}-i{i}", episode.name),
-                scene_id: episode.scene.clone(),
-                split: split.to_owned(),
-                task: TaskKind::Vln,
-                instruction: instruction.clone(),
-                goal,
-                steps: steps.clone(),
-            })?;
-            summary.episodes += 1;
-            summary.steps += steps.len();
-        }
-    }
+    let Some((writer, _)) = output else { return Err(file_error("has no annotation to import".into())) };
     writer.finish()?;
     Ok(summary)
 }
