@@ -112,7 +112,8 @@ impl RunDir {
             let changes = fingerprint.changes_since(&kept);
             if !changes.is_empty() {
                 bail!(
-                    "{}: the dataset changed since the run in {} started ({}); resume against the dataset it                      started with, or start a new run",
+                    "{}: the dataset changed since the run in {} started ({}); resume against the dataset it \
+                     started with, or start a new run",
                     dataset.display(),
                     self.root.display(),
                     changes.join("; ")

@@ -149,6 +149,7 @@ fn user_errors_name_what_is_wrong() {
     fs::write(&kept, fingerprint.to_string()).unwrap();
     let err = message(args(None, &out, Some(2), true));
     assert!(err.contains("dataset changed") && err.contains("episodes.jsonl has SHA-256"), "{err}");
+    assert!(err.contains("resume against the dataset it started with"), "{err}");
 }
 
 /// `again` holds the records of `want`, no more and no fewer, each step's loss equal to 1e-5.

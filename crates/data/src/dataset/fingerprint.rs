@@ -4,7 +4,6 @@
 //! since is refused with what changed named.
 
 use std::fs::File;
-use std::io::Read;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -55,16 +54,8 @@ impl Fingerprint {
 /// The lowercase hex SHA-256 of the file at `path`.
 fn sha256_hex(path: &Path) -> Result<String, DatasetError> {
     let io = |e: std::io::Error| DatasetError::io(path, e);
-    let mut file = File::open(path).map_err(io)?;
     let mut hasher = Sha256::new();
-    let mut buffer = vec![0u8; 1 << 16];
-    loop {
-        let n = file.read(&mut buffer).map_err(io)?;
-        if n == 0 {
-            break;
-        }
-        hasher.update(&buffer[..n]);
-    }
+    std::io::copy(&mut File::open(path).map_err(io)?, &mut hasher).map_err(io)?;
     Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
 }
 
