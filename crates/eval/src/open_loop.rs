@@ -194,7 +194,7 @@ pub fn plan_with_frames(
             .with_context(|| format!("episode {} step {index}", episode.episode_id))?;
         plans.push(StepPlan {
             waypoints: plan.trajectory.iter().map(|w| w.map(f64::from)).collect(),
-            stop: plan.stop_probability.map(|p| p > 0.5),
+            stop: plan.stops(),
         });
     }
     Ok(plans)

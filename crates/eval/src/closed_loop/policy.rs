@@ -240,6 +240,7 @@ impl Policy for SpanNavPolicy<'_> {
         let suffix = step_suffix(&self.bundle.config.span_nav, *task, Some(o.goal), &o.pose);
         let plan =
             session.step_images(o.frames, &self.bundle.tokenizer.encode(&suffix)?, &self.bundle.processor)?;
+        let stop = plan.stops();
         let waypoints = plan
             .trajectory
             .iter()
@@ -258,10 +259,6 @@ impl Policy for SpanNavPolicy<'_> {
             }
             None => None,
         };
-        Ok(Planned {
-            trajectory: Trajectory { waypoints },
-            occupancy,
-            stop: plan.stop_probability.map(|p| p > 0.5),
-        })
+        Ok(Planned { trajectory: Trajectory { waypoints }, occupancy, stop })
     }
 }

@@ -29,6 +29,13 @@ pub struct Plan {
     pub stop_probability: Option<f32>,
 }
 
+impl Plan {
+    /// The plan's own stop decision, with a stop output: its probability above one half.
+    pub fn stops(&self) -> Option<bool> {
+        self.stop_probability.map(|p| p > 0.5)
+    }
+}
+
 pub struct PlannerSession<'m> {
     model: &'m SpanNav,
     prefix: Vec<u32>,
