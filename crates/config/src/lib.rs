@@ -69,6 +69,14 @@ pub fn parse_toml<T: DeserializeOwned + Validate>(text: &str, origin: &Path) -> 
     Ok(value)
 }
 
+/// Fails with the first key whose count is zero.
+pub fn require_counts<N: Copy + Default + PartialEq>(counts: &[(&str, N)]) -> Result<(), Invalid> {
+    match counts.iter().find(|&&(_, n)| n == N::default()) {
+        Some(&(key, _)) => Err(Invalid::new(key, "expected at least 1, got 0")),
+        None => Ok(()),
+    }
+}
+
 /// Fails with `key` unless `value` is finite.
 pub fn require_finite(key: &str, value: f64) -> Result<(), Invalid> {
     if value.is_finite() {
@@ -89,5 +97,17 @@ pub fn require_positive(key: &str, value: f64) -> Result<(), Invalid> {
         Ok(())
     } else {
         Err(Invalid::new(key, format!("expected a finite number > 0, got {value}")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_first_zero_count_is_named() {
+        assert!(require_counts(&[("a", 1usize), ("b", 2)]).is_ok());
+        let e = require_counts(&[("a", 3u64), ("b", 0), ("c", 0)]).unwrap_err();
+        assert_eq!((e.key.as_str(), e.message.as_str()), ("b", "expected at least 1, got 0"));
     }
 }

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use data::config::{Invalid, Validate};
+use data::config::{Invalid, Validate, require_counts};
 use data::dataset::TaskKind;
 use model::span_nav::{Freeze, SpanNavConfig};
 use occ_vqvae::model::VqVaeConfig;
@@ -315,14 +315,6 @@ impl Default for VqVaeRun {
             loss: LossWeights::default(),
             optim: OptimConfig::default(),
         }
-    }
-}
-
-/// Fails with the first key whose count is 0.
-fn require_counts(counts: &[(&str, u64)]) -> Result<(), Invalid> {
-    match counts.iter().find(|&&(_, n)| n == 0) {
-        Some(&(key, _)) => Err(Invalid::new(key, "expected at least 1")),
-        None => Ok(()),
     }
 }
 

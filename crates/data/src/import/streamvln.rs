@@ -31,7 +31,7 @@ use serde_json::Value;
 
 use super::{ImportSummary, fit_to_camera};
 use crate::camera::{CameraMount, CameraSpec};
-use crate::config::{Invalid, Validate, require_positive_all};
+use crate::config::{Invalid, Validate, require_counts, require_positive_all};
 use crate::dataset::{
     DatasetError, DatasetSpec, DatasetWriter, EpisodeRecord, Generator, PoseSource, StepRecord, TaskKind,
 };
@@ -107,13 +107,8 @@ impl Validate for StreamVlnConfig {
                 format!("expected less than 180, got {}", self.hfov_degrees),
             ));
         }
-        for (key, value) in
-            [("width", self.width as usize), ("height", self.height as usize), ("waypoints", self.waypoints)]
-        {
-            if value == 0 {
-                return Err(Invalid::new(key, "expected at least 1, got 0"));
-            }
-        }
+        require_counts(&[("width", self.width), ("height", self.height)])?;
+        require_counts(&[("waypoints", self.waypoints)])?;
         self.grid.validate().map_err(|e| e.within("grid"))
     }
 }

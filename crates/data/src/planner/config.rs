@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::known::ReceptiveField;
-use crate::config::{Invalid, Validate, require_positive, require_positive_all};
+use crate::config::{Invalid, Validate, require_counts, require_positive, require_positive_all};
 
 /// How the robot can move.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -277,10 +277,6 @@ impl Default for PlannerConfig {
     }
 }
 
-fn require_count(key: &str, n: usize) -> Result<(), Invalid> {
-    if n == 0 { Err(Invalid::new(key, "expected at least 1")) } else { Ok(()) }
-}
-
 impl Validate for PlannerConfig {
     fn validate(&self) -> Result<(), Invalid> {
         require_positive("z_limit", self.z_limit)?;
@@ -320,8 +316,7 @@ impl Validate for PlannerConfig {
                 "expected the field to contain the robot (min < 0 < max)",
             ));
         }
-        require_count("known_map.rays", k.rays)?;
-        require_count("known_map.replan_every", k.replan_every)?;
+        require_counts(&[("known_map.rays", k.rays), ("known_map.replan_every", k.replan_every)])?;
         let c = &self.controller;
         require_positive_all(&[
             ("dt", c.dt),
@@ -355,9 +350,11 @@ impl Validate for PlannerConfig {
                 ));
             }
         }
-        require_count("controller.samples_v", c.samples_v)?;
-        require_count("controller.samples_lateral", c.samples_lateral)?;
-        require_count("controller.samples_yaw", c.samples_yaw)?;
+        require_counts(&[
+            ("controller.samples_v", c.samples_v),
+            ("controller.samples_lateral", c.samples_lateral),
+            ("controller.samples_yaw", c.samples_yaw),
+        ])?;
         let f = &self.following;
         require_positive_all(&[
             ("guide_spacing", f.guide_spacing),
@@ -368,10 +365,12 @@ impl Validate for PlannerConfig {
             ("wedged_turn", f.wedged_turn),
         ])
         .map_err(|e| e.within("following"))?;
-        require_count("following.wedged_steps", f.wedged_steps)?;
-        require_count("following.recovery_steps", f.recovery_steps)?;
+        require_counts(&[
+            ("following.wedged_steps", f.wedged_steps),
+            ("following.recovery_steps", f.recovery_steps),
+        ])?;
         let e = &self.episode;
-        require_count("episode.max_steps", e.max_steps)?;
+        require_counts(&[("episode.max_steps", e.max_steps)])?;
         require_positive("episode.goal_tolerance", e.goal_tolerance)?;
         require_positive("episode.stuck_seconds", e.stuck_seconds)?;
         require_positive("episode.stuck_progress", e.stuck_progress)?;

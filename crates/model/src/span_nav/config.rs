@@ -2,7 +2,7 @@
 //! history compression, the projectors and the action head. The VLM (`Qwen3VlConfig`) and the
 //! occupancy VQ-VAE (`VqVaeConfig`) are configured on their own; `SpanNav::new` takes all three.
 
-use data::config::{Invalid, Validate, require_finite, require_positive};
+use data::config::{Invalid, Validate, require_counts, require_finite, require_positive};
 use serde::{Deserialize, Serialize};
 
 use super::projector::ProjectorShape;
@@ -137,13 +137,9 @@ impl Default for ActionHeadConfig {
     }
 }
 
-fn require_count(key: &str, value: usize) -> Result<(), Invalid> {
-    if value == 0 { Err(Invalid::new(key, "expected an integer ≥ 1, got 0")) } else { Ok(()) }
-}
-
 impl Validate for SpanNavConfig {
     fn validate(&self) -> Result<(), Invalid> {
-        for (key, value) in [
+        require_counts(&[
             ("spatial_tokens", self.spatial_tokens),
             ("waypoints", self.waypoints),
             ("views", self.views),
@@ -155,9 +151,7 @@ impl Validate for SpanNavConfig {
             ("action_head.hidden", self.action_head.hidden),
             ("action_head.layers", self.action_head.layers),
             ("action_head.modes", self.action_head.modes),
-        ] {
-            require_count(key, value)?;
-        }
+        ])?;
         if !self.projector.width.is_multiple_of(self.projector.heads) {
             return Err(Invalid::new(
                 "projector.heads",
