@@ -2,7 +2,8 @@
 //!
 //! * `eval metrics --episodes FILE.jsonl --out FILE.json`
 //! * `eval closed-loop --bundle DIR --split test --episodes N --out DIR` (SPAN-Nav from an
-//!   export bundle; `--policy privileged|straight|straight-oracle` runs a baseline instead)
+//!   export bundle; `--policy remote --url URL` the same model served by `serve`;
+//!   `--policy privileged|straight|straight-oracle` runs a baseline instead)
 //! * `eval open-loop --bundle DIR --dataset DIR --split val --out FILE.json` (SPAN-Nav's plans
 //!   on a split's recorded episodes against their labels)
 //! * `eval dagger --bundle DIR --dataset DIR --out DIR` (a DAgger round: the dataset plus the
@@ -17,8 +18,8 @@ use data::config::load_toml;
 use data::dataset::Dataset;
 use data::generate::DataConfig;
 use eval::closed_loop::{
-    ClosedLoopConfig, GoStraight, PlanShape, Policy, Privileged, RunSpec, SpanNavPolicy, open_run, report,
-    run_episodes, split_episodes, table,
+    ClosedLoopConfig, GoStraight, PlanShape, Policy, Privileged, RemotePolicy, RunSpec, SpanNavPolicy,
+    open_run, report, run_episodes, split_episodes, table,
 };
 use eval::dagger::{self, Round};
 use eval::episodes::read_episodes;
@@ -39,6 +40,9 @@ struct Cli {
 enum PolicyKind {
     /// SPAN-Nav from `--bundle`.
     SpanNav,
+    /// SPAN-Nav served over HTTP by `serve` at `--url` (its records equal the in-process
+    /// policy's on the same bundle).
+    Remote,
     /// The A*+VO planner on the full true map (upper bound).
     Privileged,
     /// Straight with no more than the model is told (the fair lower bound): at the goal for
@@ -66,6 +70,12 @@ enum Command {
         bundle: Option<PathBuf>,
         #[arg(long, value_enum, default_value = "span-nav")]
         policy: PolicyKind,
+        /// The server of `--policy remote` (`http://HOST:PORT`).
+        #[arg(long)]
+        url: Option<String>,
+        /// The server's bearer token file (its `--token-file`), for `--policy remote`.
+        #[arg(long)]
+        token_file: Option<PathBuf>,
         #[arg(long, default_value = "test")]
         split: String,
         /// The first N episodes of the split (all when absent).
@@ -135,6 +145,13 @@ enum Command {
     },
 }
 
+/// The first line of a bearer-token file.
+fn read_token(path: &Path) -> Result<String> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read the token file", path.display()))?;
+    Ok(text.lines().next().unwrap_or("").trim().to_owned())
+}
+
 fn main() -> ExitCode {
     model::occ_vqvae::allocator::keep_freed_memory();
     let cli = Cli::parse();
@@ -171,7 +188,7 @@ fn run(cli: Cli) -> Result<()> {
             println!("{:>8} {}", per_episode.len(), values.join(" "));
             write_json(&out, &serde_json::json!({ "aggregate": aggregate, "per_episode": per_episode }))
         }
-        Command::ClosedLoop { bundle, policy, split, episodes, config, out, backend } => {
+        Command::ClosedLoop { bundle, policy, url, token_file, split, episodes, config, out, backend } => {
             let config: ClosedLoopConfig = load_toml(&config)?;
             let data: DataConfig = load_toml(&config.data)?;
             check_split(&split)?;
@@ -185,8 +202,16 @@ fn run(cli: Cli) -> Result<()> {
                 (_, Some(_)) => bail!("--bundle is only for --policy span-nav"),
                 (_, None) => None,
             };
+            if (policy == PolicyKind::Remote) != url.is_some() || (token_file.is_some() && url.is_none()) {
+                bail!("--url (and --token-file) go with --policy remote, which needs --url");
+            }
             let mut policy: Box<dyn Policy + '_> = match (&loaded, policy) {
                 (Some(b), _) => Box::new(SpanNavPolicy::new(b, data.grid)?),
+                (None, PolicyKind::Remote) => {
+                    let url = url.as_deref().context("--policy remote needs --url")?;
+                    let token = token_file.as_deref().map(read_token).transpose()?;
+                    Box::new(RemotePolicy::connect(url, token, data.grid)?)
+                }
                 (None, PolicyKind::Privileged) => {
                     Box::new(Privileged::new(shape, Privileged::lookahead_for(shape, &data)))
                 }

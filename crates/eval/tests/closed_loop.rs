@@ -204,7 +204,7 @@ fn span_nav_from_a_bundle_runs_in_the_loop_deterministically() {
     config.step_limit_factor = 0.01;
     let tmp = tempfile::tempdir().unwrap();
     let bundle =
-        common::random_bundle(&common::root(), data.grid, tmp.path(), &burn::prelude::Device::flex());
+        common::bundle(data.grid, data.cameras[0].clone(), tmp.path(), &burn::prelude::Device::flex());
     let [_, x, _] = data.grid.shape_zxy();
 
     let run = |out: &str| {

@@ -219,7 +219,7 @@ fn span_nav_from_a_bundle_drives_a_dagger_round() {
     let source = source(&tmp.path().join("source"), &data, |_, _| {});
     let scenes = split_episodes(&data, "train", Some(2), &config.success_distance);
     let bundle =
-        common::random_bundle(&common::root(), data.grid, tmp.path(), &burn::prelude::Device::flex());
+        common::bundle(data.grid, data.cameras[0].clone(), tmp.path(), &burn::prelude::Device::flex());
     let mut learner = eval::closed_loop::SpanNavPolicy::new(&bundle, data.grid).unwrap();
     let out = tmp.path().join("aggregate");
     let (_, counts) = collect(

@@ -129,7 +129,7 @@ fn a_bundle_is_scored_deterministically() {
     let tmp = tempfile::tempdir().unwrap();
     let (config, dataset, val) = micro(&tmp.path().join("micro"));
     let device = burn::prelude::Device::flex();
-    let bundle = common::random_bundle(&common::root(), config.grid, tmp.path(), &device);
+    let bundle = common::bundle(config.grid, config.cameras[0].clone(), tmp.path(), &device);
     let run = || score("val", &val[..1], STOP, |e| plan_recorded(&bundle, &dataset, e)).unwrap();
     let (a, b) = (run(), run());
     assert_eq!(a, b, "the same plans twice");

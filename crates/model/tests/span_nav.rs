@@ -8,7 +8,7 @@ use model::occ_vqvae::model::VqVaeConfig;
 use model::qwen3vl::layers::to_host;
 use model::qwen3vl::{InputError, Qwen3VlConfig, SaveError, Visual};
 use model::span_nav::{
-    Forcing, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, PlannerSession, QaInput, SpanNav,
+    Forcing, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, PlannerSession, QaInput, Robot, SpanNav,
     SpanNavConfig, SpatialMode, load_bundle, save_bundle,
 };
 
@@ -52,6 +52,17 @@ fn config() -> SpanNavConfig {
     c.action_head.hidden = 24;
     c.history.frames = 2;
     c
+}
+
+/// Two cameras (the config's views) and a grid of `vqvae()`'s cells.
+fn robot() -> Robot {
+    let camera = |name| data::CameraSpec::from_hfov(name, IMAGE, IMAGE, 1.5, data::CameraMount::default());
+    let grid = data::GridSpec {
+        x: data::AxisSpec::new(0.0, 1.6, 0.1),
+        y: data::AxisSpec::new(-0.6, 0.6, 0.1),
+        z: data::AxisSpec::new(0.0, 0.4, 0.1),
+    };
+    Robot { cameras: vec![camera("left"), camera("right")], grid }
 }
 
 fn build(config: &SpanNavConfig, device: &Device) -> SpanNav {
@@ -384,7 +395,7 @@ fn a_bundle_is_byte_equal_across_saves_and_loads_back_the_same_planner() {
     std::fs::write(&tokenizer, model::qwen3vl::tokenizer::word_level_json(&specials, &["go"])).unwrap();
     let dirs: Vec<_> = (0..3).map(|k| tmp.path().join(format!("bundle-{k}"))).collect();
     for dir in &dirs {
-        save_bundle(&model, &vqvae(), &tokenizer, dir).unwrap();
+        save_bundle(&model, &vqvae(), &robot(), &tokenizer, dir).unwrap();
     }
     let mut names: Vec<_> = std::fs::read_dir(&dirs[0]).unwrap().map(|e| e.unwrap().file_name()).collect();
     names.sort();
@@ -394,7 +405,7 @@ fn a_bundle_is_byte_equal_across_saves_and_loads_back_the_same_planner() {
         assert!(bytes.iter().all(|b| *b == bytes[0]), "{name:?} differs between saves");
     }
     // A bundle directory that cannot be made is a write error naming it.
-    let err = save_bundle(&model, &vqvae(), &tokenizer, &tokenizer.join("bundle")).unwrap_err();
+    let err = save_bundle(&model, &vqvae(), &robot(), &tokenizer, &tokenizer.join("bundle")).unwrap_err();
     assert!(matches!(err, SaveError::Io { .. }) && err.to_string().contains("tokenizer.json"), "{err}");
     let loaded = load_bundle(&dirs[0], &device).unwrap();
     let plan =
@@ -403,4 +414,16 @@ fn a_bundle_is_byte_equal_across_saves_and_loads_back_the_same_planner() {
     assert_eq!(a.trajectory, b.trajectory);
     assert_eq!(a.stop_probability, b.stop_probability);
     assert!(a.stop_probability.is_some());
+    assert_eq!(loaded.config.robot, Some(robot()));
+    // A robot that does not fit the model is refused at load, naming the key.
+    let config_file = dirs[1].join(model::span_nav::bundle::SPAN_CONFIG);
+    let text = std::fs::read_to_string(&config_file).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    json["robot"]["cameras"].as_array_mut().unwrap().pop();
+    std::fs::write(&config_file, json.to_string()).unwrap();
+    let err = load_bundle(&dirs[1], &device).err().unwrap().to_string();
+    assert!(err.contains("robot.cameras") && err.contains("2 views"), "{err}");
+    json["robot"] = serde_json::Value::Null;
+    std::fs::write(&config_file, json.to_string()).unwrap();
+    assert_eq!(load_bundle(&dirs[1], &device).unwrap().config.robot, None, "older bundles load");
 }

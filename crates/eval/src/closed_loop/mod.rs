@@ -7,6 +7,7 @@ pub mod episodes;
 pub mod picture;
 pub mod policy;
 pub mod record;
+pub mod remote;
 pub mod report;
 pub mod run;
 pub mod sim;
@@ -17,6 +18,7 @@ pub use policy::{
     GoStraight, GoalAccess, Observation, PlanShape, Planned, Policy, Privileged, SpanNavPolicy,
 };
 pub use record::ClosedLoopRecord;
+pub use remote::RemotePolicy;
 pub use report::{report, table};
 pub use run::{RunSpec, open_run, plan_limit, run_episodes, stops};
 pub use sim::Sim;

@@ -5,7 +5,7 @@
 //! |---|---|
 //! | `config.json` | the VLM's HF Qwen3-VL config |
 //! | `model.safetensors` | the VLM's weights under HF names (`qwen3vl::save_weights`) |
-//! | `span_nav.json` | `{"span_nav": SpanNavConfig, "vqvae": VqVaeConfig}` |
+//! | `span_nav.json` | `{"span_nav": SpanNavConfig, "vqvae": VqVaeConfig, "robot": Robot}` |
 //! | `span_nav.safetensors` | SPAN-Nav's own modules under their burn paths: the VQ-VAE (its decoder turns `z_out` into occupancy), the projectors, the learned tokens and embeddings, the action head |
 //! | `tokenizer.json` | the tokenizer |
 
@@ -14,7 +14,9 @@ use std::path::Path;
 use burn::module::{Module, Param};
 use burn::prelude::*;
 use burn::store::{ApplyResult, ModuleSnapshot, SafetensorsStore};
+use data::camera::validate_cameras;
 use data::config::{Invalid, Validate};
+use data::{CameraSpec, GridSpec};
 use occ_vqvae::model::VqVaeConfig;
 use serde::{Deserialize, Serialize};
 
@@ -37,12 +39,50 @@ pub const TOKENIZER: &str = "tokenizer.json";
 pub struct BundleConfig {
     pub span_nav: SpanNavConfig,
     pub vqvae: VqVaeConfig,
+    /// The robot the model was trained for; absent in bundles exported before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<Robot>,
+}
+
+/// The robot a bundle was trained for, from its dataset's manifest: what deployment checks a
+/// robot's frames against, and the grid its occupancy is predicted on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Robot {
+    /// One camera per view, in the model's view order.
+    pub cameras: Vec<CameraSpec>,
+    /// The occupancy grid around the robot that the decoder predicts.
+    pub grid: GridSpec,
 }
 
 impl Validate for BundleConfig {
     fn validate(&self) -> Result<(), Invalid> {
         self.span_nav.validate().map_err(|e| e.within("span_nav"))?;
-        self.vqvae.validate().map_err(|e| e.within("vqvae"))
+        self.vqvae.validate().map_err(|e| e.within("vqvae"))?;
+        let Some(robot) = &self.robot else { return Ok(()) };
+        let invalid = |key: &str, message: String| Err(Invalid::new(key, message).within("robot"));
+        if robot.cameras.len() != self.span_nav.views {
+            return invalid(
+                "cameras",
+                format!(
+                    "the model has {} views; expected as many cameras, got {}",
+                    self.span_nav.views,
+                    robot.cameras.len()
+                ),
+            );
+        }
+        validate_cameras(&robot.cameras).map_err(|e| e.within("robot"))?;
+        let [z, x, y] = robot.grid.shape_zxy();
+        if (z, [x, y]) != (self.vqvae.height_slices, self.vqvae.grid) {
+            return invalid(
+                "grid",
+                format!(
+                    "the occupancy decoder predicts {} × {:?} cells; the grid has {z} × [{x}, {y}]",
+                    self.vqvae.height_slices, self.vqvae.grid
+                ),
+            );
+        }
+        Ok(())
     }
 }
 
@@ -95,12 +135,14 @@ fn heads(model: &SpanNav) -> Heads {
     }
 }
 
-/// Writes `model` (built from `vqvae`), with the tokenizer file `tokenizer`, into `dir`. Every
+/// Writes `model` (built from `vqvae`, trained for `robot`), with the tokenizer file `tokenizer`,
+/// into `dir`. Every
 /// file is a function of the model, its configs and the tokenizer: models with equal weights give
 /// byte-equal bundles, so runs can be compared by the bundles' hashes.
 pub fn save_bundle(
     model: &SpanNav,
     vqvae: &VqVaeConfig,
+    robot: &Robot,
     tokenizer: &Path,
     dir: &Path,
 ) -> Result<(), SaveError> {
@@ -111,7 +153,8 @@ pub fn save_bundle(
     };
     let json = |v: &serde_json::Value| serde_json::to_string_pretty(v).expect("JSON values serialise");
     write(VLM_CONFIG, json(&model.vlm.config.to_json()))?;
-    let config = BundleConfig { span_nav: model.config.clone(), vqvae: vqvae.clone() };
+    let config =
+        BundleConfig { span_nav: model.config.clone(), vqvae: vqvae.clone(), robot: Some(robot.clone()) };
     write(SPAN_CONFIG, json(&serde_json::to_value(&config).expect("configs serialise")))?;
     save_weights(&model.vlm, &dir.join(VLM_WEIGHTS))?;
     let path = dir.join(SPAN_WEIGHTS);

@@ -10,9 +10,10 @@ pub mod model;
 pub mod planner;
 pub mod projector;
 pub mod prompt;
+pub mod random;
 pub mod sequence;
 
-pub use bundle::{Bundle, BundleConfig, applied_fully, image_processor, load_bundle, save_bundle};
+pub use bundle::{Bundle, BundleConfig, Robot, applied_fully, image_processor, load_bundle, save_bundle};
 pub use config::{ActionHeadConfig, HistoryConfig, ProjectorConfig, SpanNavConfig, SpatialMode};
 pub use model::{
     Forcing, FrameRow, FrameTokens, Freeze, MarkedFrame, NavInput, NavOutput, Occupancy, QaInput, QaOutput,
@@ -21,3 +22,4 @@ pub use model::{
 pub use planner::{Plan, PlannerSession};
 pub use projector::ActionModes;
 pub use prompt::{nav_prefix, nav_suffix, qa_prompt, step_goal, step_suffix};
+pub use random::random_bundle;

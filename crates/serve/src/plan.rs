@@ -1,0 +1,88 @@
+//! One step of a session, off the async runtime: decode the frames, plan, and turn the plan into
+//! the reply's terms (waypoints, the stop decision, the occupancy bits).
+
+use base64::Engine;
+use base64::engine::general_purpose::STANDARD as BASE64;
+use burn::prelude::*;
+use data::dataset::TaskKind;
+use data::{GridSpec, OccupancyGrid};
+use model::span_nav::{Bundle, Plan, nav_suffix};
+use serde::Serialize;
+
+use crate::error::ApiError;
+use crate::sessions::SessionState;
+
+/// A step's plan as the server returns it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlanReply {
+    /// `M` waypoints `[x, y, yaw]` in the robot frame at this step (metres, radians; x forward,
+    /// y left).
+    pub waypoints: Vec<[f32; 3]>,
+    /// Whether the robot should stop here: the model's stop output where it has one, otherwise
+    /// the last waypoint closer than the server's `--stop-distance`.
+    pub stop: bool,
+    /// The stop output's probability (absent for a model without one).
+    pub stop_probability: Option<f32>,
+    /// The decoded occupancy, when asked for and predicted.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub occupancy: Option<OccupancyReply>,
+}
+
+/// A predicted occupancy grid: voxel `[z, x, y]` (linear index `i` over `shape`, y fastest) is
+/// occupied when bit `i % 8` (least significant first) of byte `i / 8` of `bits` is set, the
+/// dataset format's layout (`data::OccupancyGrid`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct OccupancyReply {
+    /// `[Z, X, Y]` cells.
+    pub shape: [usize; 3],
+    /// The cells' extents in the robot frame (metres).
+    pub grid: GridSpec,
+    /// The packed bits, base64 (RFC 4648, padded).
+    pub bits: String,
+}
+
+/// The prompt's suffix of a step: the goal (robot frame) for a goal-conditioned task when the
+/// model restates it (`span_nav.goal_each_step`), as `prompt::step_suffix` builds it in training.
+pub fn step_suffix(bundle: &Bundle, task: TaskKind, goal: Option<[f64; 2]>) -> Result<Vec<u32>, ApiError> {
+    let restated = goal.filter(|_| bundle.config.span_nav.goal_each_step && task.is_goal_conditioned());
+    bundle.tokenizer.encode(&nav_suffix(restated)).map_err(|e| ApiError::internal(e.message()))
+}
+
+/// Plans one step of `state`'s session from its frames (one per camera, in view order).
+pub fn plan_step(
+    bundle: &Bundle,
+    state: &mut SessionState,
+    frames: &[image::RgbImage],
+    suffix: &[u32],
+    occupancy: Option<GridSpec>,
+    stop_distance: f64,
+) -> Result<PlanReply, ApiError> {
+    let plan = state
+        .planner
+        .step_images(frames, suffix, &bundle.processor)
+        .map_err(|e| ApiError::unprocessable("bad_input", e.message()))?;
+    reply(plan, occupancy, stop_distance)
+}
+
+fn reply(plan: Plan, occupancy: Option<GridSpec>, stop_distance: f64) -> Result<PlanReply, ApiError> {
+    let stop = plan.stops().unwrap_or_else(|| {
+        plan.trajectory.last().map_or(0.0, |w| f64::from(w[0]).hypot(f64::from(w[1]))) < stop_distance
+    });
+    let occupancy = match (occupancy, plan.occupancy_logits) {
+        (Some(grid), Some(logits)) => Some(packed(grid, logits)?),
+        _ => None,
+    };
+    Ok(PlanReply { waypoints: plan.trajectory, stop, stop_probability: plan.stop_probability, occupancy })
+}
+
+fn packed(grid: GridSpec, logits: Tensor<3>) -> Result<OccupancyReply, ApiError> {
+    let occupied: Vec<f32> = logits
+        .greater_elem(0.0)
+        .float()
+        .into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .map_err(|e| ApiError::internal(format!("occupancy logits: {e:?}")))?;
+    let cells = OccupancyGrid::from_dense(grid, &occupied).map_err(|e| ApiError::internal(e.to_string()))?;
+    Ok(OccupancyReply { shape: grid.shape_zxy(), grid, bits: BASE64.encode(cells.packed()) })
+}
