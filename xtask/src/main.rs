@@ -42,6 +42,9 @@ enum Task {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// The deployment server under 1, 4 and 16 concurrent sessions against the in-process
+    /// planning step (`crates/serve/benches/load.rs`).
+    Loadtest,
     /// Generate the tiny dataset, pretrain the VQ-VAE, train both SPAN-Nav stages, export and
     /// evaluate in the closed loop.
     Demo {
@@ -100,6 +103,11 @@ pub(crate) fn repo_root() -> Result<PathBuf> {
 fn main() -> Result<()> {
     match Cli::parse().command {
         Task::Bench { args } => bench::bench(&args),
+        Task::Loadtest => {
+            let status = cargo().args(["bench", "--workspace", "--bench", "load"]).status()?;
+            anyhow::ensure!(status.success(), "the load bench failed ({status})");
+            Ok(())
+        }
         Task::Demo { fresh } => walk::Walk {
             train_config: "configs/tiny.toml".into(),
             eval_config: "configs/eval/tiny.toml".into(),
