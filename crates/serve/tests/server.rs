@@ -120,6 +120,23 @@ fn sessions_keep_their_own_history_order_their_steps_and_reset() {
     .1;
     assert_ne!(near["waypoints"], far["waypoints"], "the goal reaches the plan");
 
+    // Two sessions stepping at the same time from two threads plan as each alone.
+    let steps = |id: String, k0: u32| {
+        move || {
+            (0..4)
+                .map(|k| step(url, &id, u64::from(k), None, k0 + k).1["waypoints"].clone())
+                .collect::<Vec<_>>()
+        }
+    };
+    let (c, d) = (open(url, vln.clone()), open(url, vln.clone()));
+    let (parallel_c, parallel_d) = std::thread::scope(|scope| {
+        let c = scope.spawn(steps(c, 10));
+        let d = scope.spawn(steps(d, 20));
+        (c.join().unwrap(), d.join().unwrap())
+    });
+    assert_eq!(parallel_c, steps(open(url, vln.clone()), 10)());
+    assert_eq!(parallel_d, steps(open(url, vln.clone()), 20)());
+
     // DELETE closes; the session is then unknown.
     assert_eq!(read(agent().delete(format!("{url}/v1/sessions/{b}")).call()).0, 204);
     let (status, e) = step(url, &b, 9, None, 1);
@@ -227,6 +244,16 @@ fn malformed_requests_and_every_limit_are_json_errors_and_the_server_lives_on() 
     refused("unknown session", post_multipart(&format!("{url}/v1/sessions/nope/step"), &body), 404);
     refused("unknown route", get(&format!("{url}/v2/everything")), 404);
     refused("wrong method", get(&session), 405);
+    // Fuzz: the body cut at random places, and random bytes for the image.
+    let mut rng = data::rng::Rng::new(11);
+    for _ in 0..24 {
+        let cut = 1 + rng.below(body.len() as u64 - 2) as usize;
+        let (status, reply) = post_multipart(&session, &body[..cut]);
+        assert!((400..500).contains(&status), "cut at {cut}: {status} {reply}");
+        let noise: Vec<u8> = (0..1 + rng.below(4000)).map(|_| rng.next_u64() as u8).collect();
+        let (status, reply) = post_multipart(&session, &multipart(&[("json", seq), ("front", &noise)]));
+        assert!((400..500).contains(&status), "noise: {status} {reply}");
+    }
     // None of those planned: the session's first step is still open to any `seq`.
     assert_eq!(post_multipart(&session, &multipart(&[("json", br#"{"seq": 0}"#), ("front", &png)])).0, 200);
 
