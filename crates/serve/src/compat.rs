@@ -28,7 +28,7 @@ use crate::AppState;
 use crate::discrete::{ACTIONS_PER_REPLY, ActionSizes, STOP, dense_path, discrete_actions};
 use crate::error::ApiError;
 use crate::frames::{Fit, decode_frame, read_parts};
-use crate::plan::{plan_step, step_suffix};
+use crate::plan::{on_worker, plan_step, step_suffix};
 use crate::routes::open;
 use crate::sessions::SessionSpec;
 
@@ -114,27 +114,14 @@ pub async fn step(State(state): State<Arc<AppState>>, multipart: Multipart) -> R
     let bundle = state.bundle;
     let suffix = step_suffix(bundle, TaskKind::Vln, None)?;
     let mut guard = session.state.clone().lock_owned().await;
-    let permit = state
-        .workers
-        .clone()
-        .acquire_owned()
-        .await
-        .map_err(|_| ApiError::unavailable("shutting_down", "the server is stopping"))?;
     let camera = state.robot.cameras[0].clone();
     let stop_distance = state.config.stop_distance;
-    let plan = tokio::task::spawn_blocking(move || {
-        let _permit = permit;
-        let frame = decode_frame(
-            "image",
-            &image,
-            &camera,
-            Fit::Resize { max: MAX_SIDE },
-            compat == Compat::Streamvln,
-        )?;
+    let swap = compat == Compat::Streamvln;
+    let plan = on_worker(&state.workers, move || {
+        let frame = decode_frame("image", &image, &camera, Fit::Resize { max: MAX_SIDE }, swap)?;
         plan_step(bundle, &mut guard, &[frame], &suffix, None, stop_distance)
     })
-    .await
-    .map_err(|e| ApiError::internal(format!("the step's worker failed: {e}")))??;
+    .await?;
     Ok(Json(match compat {
         Compat::Streamvln => {
             json!({ "action": discrete_actions(&plan.waypoints, plan.stop, ActionSizes::default(), ACTIONS_PER_REPLY) })

@@ -3,11 +3,12 @@
 
 use base64::Engine;
 use base64::engine::general_purpose::STANDARD as BASE64;
-use burn::prelude::*;
+use data::GridSpec;
 use data::dataset::TaskKind;
-use data::{GridSpec, OccupancyGrid};
 use model::span_nav::{Bundle, Plan, nav_suffix};
 use serde::Serialize;
+use std::sync::Arc;
+use tokio::sync::Semaphore;
 
 use crate::error::ApiError;
 use crate::sessions::SessionState;
@@ -48,6 +49,25 @@ pub fn step_suffix(bundle: &Bundle, task: TaskKind, goal: Option<[f64; 2]>) -> R
     bundle.tokenizer.encode(&nav_suffix(restated)).map_err(|e| ApiError::internal(e.message()))
 }
 
+/// Runs `work` on one of the server's blocking workers, waiting for a free one; the async
+/// runtime's threads never plan.
+pub async fn on_worker<T: Send + 'static>(
+    workers: &Arc<Semaphore>,
+    work: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    let permit = workers
+        .clone()
+        .acquire_owned()
+        .await
+        .map_err(|_| ApiError::unavailable("shutting_down", "the server is stopping"))?;
+    tokio::task::spawn_blocking(move || {
+        let _permit = permit;
+        work()
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("the step's worker failed: {e}")))?
+}
+
 /// Plans one step of `state`'s session from its frames (one per camera, in view order).
 pub fn plan_step(
     bundle: &Bundle,
@@ -68,21 +88,12 @@ fn reply(plan: Plan, occupancy: Option<GridSpec>, stop_distance: f64) -> Result<
     let stop = plan.stops().unwrap_or_else(|| {
         plan.trajectory.last().map_or(0.0, |w| f64::from(w[0]).hypot(f64::from(w[1]))) < stop_distance
     });
-    let occupancy = match (occupancy, plan.occupancy_logits) {
-        (Some(grid), Some(logits)) => Some(packed(grid, logits)?),
-        _ => None,
+    let occupancy = match occupancy.and_then(|grid| plan.occupancy(grid).map(|cells| (grid, cells))) {
+        Some((grid, cells)) => {
+            let cells = cells.map_err(|e| ApiError::internal(e.to_string()))?;
+            Some(OccupancyReply { shape: grid.shape_zxy(), grid, bits: BASE64.encode(cells.packed()) })
+        }
+        None => None,
     };
     Ok(PlanReply { waypoints: plan.trajectory, stop, stop_probability: plan.stop_probability, occupancy })
-}
-
-fn packed(grid: GridSpec, logits: Tensor<3>) -> Result<OccupancyReply, ApiError> {
-    let occupied: Vec<f32> = logits
-        .greater_elem(0.0)
-        .float()
-        .into_data()
-        .convert::<f32>()
-        .try_to_vec::<f32>()
-        .map_err(|e| ApiError::internal(format!("occupancy logits: {e:?}")))?;
-    let cells = OccupancyGrid::from_dense(grid, &occupied).map_err(|e| ApiError::internal(e.to_string()))?;
-    Ok(OccupancyReply { shape: grid.shape_zxy(), grid, bits: BASE64.encode(cells.packed()) })
 }

@@ -15,7 +15,7 @@ use serde_json::{Value, json};
 use crate::AppState;
 use crate::error::ApiError;
 use crate::frames::{camera_frames, read_parts};
-use crate::plan::{PlanReply, plan_step, step_suffix};
+use crate::plan::{PlanReply, on_worker, plan_step, step_suffix};
 use crate::sessions::SessionSpec;
 
 /// The longest instruction a session takes (characters).
@@ -235,25 +235,17 @@ pub async fn step(
             format!("`seq` {} is not newer than the session's last step ({last})", request.seq),
         ));
     }
-    let permit = state
-        .workers
-        .clone()
-        .acquire_owned()
-        .await
-        .map_err(|_| ApiError::unavailable("shutting_down", "the server is stopping"))?;
     let cameras = state.robot.cameras.clone();
     let grid = (with_occupancy && bundle.config.span_nav.occupancy).then_some(state.robot.grid);
     let stop_distance = state.config.stop_distance;
     let seq = request.seq;
-    let plan = tokio::task::spawn_blocking(move || {
-        let _permit = permit;
+    let plan = on_worker(&state.workers, move || {
         let frames = camera_frames(&parts.files, &cameras)?;
         let plan = plan_step(bundle, &mut guard, &frames, &suffix, grid, stop_distance)?;
         guard.last_seq = Some(seq);
-        Ok::<_, ApiError>(plan)
+        Ok(plan)
     })
-    .await
-    .map_err(|e| ApiError::internal(format!("the step's worker failed: {e}")))??;
+    .await?;
     Ok(Json(StepReply { seq, plan, latency_ms: start.elapsed().as_secs_f64() * 1e3 }))
 }
 

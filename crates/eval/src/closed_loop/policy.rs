@@ -246,19 +246,7 @@ impl Policy for SpanNavPolicy<'_> {
             .iter()
             .map(|&[x, y, t]| Waypoint { x: x.into(), y: y.into(), theta: t.into() })
             .collect();
-        let occupancy = match plan.occupancy_logits {
-            Some(logits) => {
-                let occupied: Vec<f32> = logits
-                    .greater_elem(0.0)
-                    .float()
-                    .into_data()
-                    .convert::<f32>()
-                    .try_to_vec::<f32>()
-                    .map_err(|e| anyhow::anyhow!("occupancy logits: {e:?}"))?;
-                Some(OccupancyGrid::from_dense(self.grid, &occupied)?)
-            }
-            None => None,
-        };
+        let occupancy = plan.occupancy(self.grid).transpose()?;
         Ok(Planned { trajectory: Trajectory { waypoints }, occupancy, stop })
     }
 }

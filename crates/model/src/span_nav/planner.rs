@@ -9,7 +9,9 @@
 //! session seed and the step number, so a replayed episode plans identically.
 
 use burn::prelude::*;
+use data::occupancy::OccupancyError;
 use data::rng::Rng;
+use data::{GridSpec, OccupancyGrid};
 
 use super::history::sample_history;
 use super::model::{Forcing, FrameTokens, MarkedFrame, NavInput, SpanNav};
@@ -33,6 +35,13 @@ impl Plan {
     /// The plan's own stop decision, with a stop output: its probability above one half.
     pub fn stops(&self) -> Option<bool> {
         self.stop_probability.map(|p| p > 0.5)
+    }
+
+    /// The predicted occupancy on `grid` (the decoder's grid; a voxel is occupied where its logit
+    /// is positive); `None` for a model without occupancy.
+    pub fn occupancy(&self, grid: GridSpec) -> Option<Result<OccupancyGrid, OccupancyError>> {
+        let logits = self.occupancy_logits.clone()?;
+        Some(OccupancyGrid::from_dense(grid, &to_host(logits.greater_elem(0.0).float())))
     }
 }
 
