@@ -245,6 +245,27 @@ fn same_input_gives_same_bytes() {
     }
 }
 
+/// A writer killed before it finished leaves its staging directory; the next writer of the same
+/// dataset removes it (its process is gone) and keeps a live process's.
+#[test]
+fn a_killed_writers_staging_directory_is_removed_by_the_next_writer() {
+    let tmp = tempfile::tempdir().unwrap();
+    // No process has a pid above the kernel's limit (at most 2^22).
+    let dead = tmp.path().join(".d.partial-4999999");
+    // Process 1 (init) lives as long as the machine.
+    let live = tmp.path().join(".d.partial-1");
+    let other = tmp.path().join(".e.partial-4999999");
+    for dir in [&dead, &live, &other] {
+        fs::create_dir_all(dir.join("frames")).unwrap();
+    }
+    write(&tmp.path().join("d"), 1, 2, 2);
+    assert!(!dead.exists(), "the dead writer's staging is gone");
+    assert!(other.exists(), "another dataset's staging is not touched");
+    assert!(live.exists(), "a live process's staging is kept");
+    let names: Vec<_> = fs::read_dir(tmp.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names.len(), 3, "{names:?}");
+}
+
 /// A valid dataset in a fresh temporary directory, for corrupting.
 fn fixture() -> (tempfile::TempDir, PathBuf) {
     let tmp = tempfile::tempdir().unwrap();
