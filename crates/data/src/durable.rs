@@ -20,6 +20,28 @@ fn partial_path(path: &Path) -> io::Result<PathBuf> {
     Ok(path.with_file_name(format!(".{name}.partial-{}", std::process::id())))
 }
 
+/// Removes the temporary copies `.{name}.partial-{pid}` (files or directories) in `dir` that
+/// writers of killed processes left, where `/proc` tells which processes live (elsewhere they are
+/// kept). Every writer of `name` calls it before it writes, so a kill leaves no such file past
+/// the next write.
+pub fn remove_stale_partials(dir: &Path, name: &str) -> io::Result<()> {
+    if !Path::new("/proc/self").exists() {
+        return Ok(());
+    }
+    let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
+    let prefix = format!(".{name}.partial-");
+    for entry in fs::read_dir(dir).map_err(|e| naming(dir, e))?.flatten() {
+        let file_name = entry.file_name();
+        let Some(pid) = file_name.to_str().and_then(|n| n.strip_prefix(&prefix)) else { continue };
+        if pid.parse::<u32>().is_ok() && !Path::new("/proc").join(pid).exists() {
+            let path = entry.path();
+            let removed = if path.is_dir() { fs::remove_dir_all(&path) } else { fs::remove_file(&path) };
+            removed.map_err(|e| naming(&path, e))?;
+        }
+    }
+    Ok(())
+}
+
 /// Flushes the directory `dir` (its entries: a rename or a new file in it) to disk.
 pub fn sync_dir(dir: &Path) -> io::Result<()> {
     let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
@@ -42,6 +64,9 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> io::Result<()> {
 /// to a path); on error the temporary file is removed and `path` is left as it was.
 pub fn write_with(path: &Path, write: impl FnOnce(&Path) -> io::Result<()>) -> io::Result<()> {
     let tmp = partial_path(path)?;
+    if let Some(name) = path.file_name().and_then(|n| n.to_str()) {
+        remove_stale_partials(parent(path), name)?;
+    }
     let result =
         write(&tmp).and_then(|()| File::open(&tmp)?.sync_all()).and_then(|()| fs::rename(&tmp, path));
     if let Err(e) = result {
@@ -107,6 +132,20 @@ mod tests {
         assert_eq!(fs::read(&path).unwrap(), b"two");
         let left: Vec<_> = fs::read_dir(tmp.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(left, ["report.json"], "no temporary file is left");
+    }
+
+    #[test]
+    fn a_killed_writers_temporary_file_goes_with_the_next_write() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("metrics.jsonl");
+        // No pid exceeds the kernel's limit (2^22); process 1 lives as long as the machine.
+        let (dead, live) =
+            (tmp.path().join(".metrics.jsonl.partial-4999999"), tmp.path().join(".metrics.jsonl.partial-1"));
+        fs::write(&dead, b"half").unwrap();
+        fs::write(&live, b"busy").unwrap();
+        write_file(&path, b"whole").unwrap();
+        assert!(!dead.exists() && live.exists());
+        assert_eq!(fs::read(&path).unwrap(), b"whole");
     }
 
     #[test]

@@ -92,26 +92,6 @@ pub struct DatasetWriter {
     poses: PoseSource,
 }
 
-/// Removes the staging directories `.{name}.partial-{pid}` in `parent` that writers of killed
-/// processes left (where `/proc` tells which processes live; elsewhere they are kept).
-fn remove_stale_staging(parent: &Path, name: &str) -> Result<(), DatasetError> {
-    let proc = Path::new("/proc/self");
-    if !proc.exists() {
-        return Ok(());
-    }
-    let prefix = format!(".{name}.partial-");
-    let entries = std::fs::read_dir(parent).map_err(|e| DatasetError::io(parent, e))?;
-    for entry in entries.flatten() {
-        let file_name = entry.file_name();
-        let Some(pid) = file_name.to_str().and_then(|n| n.strip_prefix(&prefix)) else { continue };
-        if pid.parse::<u32>().is_ok() && !Path::new("/proc").join(pid).exists() {
-            let path = entry.path();
-            std::fs::remove_dir_all(&path).map_err(|e| DatasetError::io(&path, e))?;
-        }
-    }
-    Ok(())
-}
-
 impl DatasetWriter {
     /// Starts a dataset that will appear at `target` when [`DatasetWriter::finish`] succeeds.
     /// `target` must not exist yet.
@@ -135,7 +115,7 @@ impl DatasetWriter {
             _ => PathBuf::from("."),
         };
         std::fs::create_dir_all(&parent).map_err(|e| DatasetError::io(&parent, e))?;
-        remove_stale_staging(&parent, name)?;
+        crate::durable::remove_stale_partials(&parent, name).map_err(|e| DatasetError::io(&parent, e))?;
         let staging = parent.join(format!(".{name}.partial-{}", std::process::id()));
         if staging.exists() {
             std::fs::remove_dir_all(&staging).map_err(|e| DatasetError::io(&staging, e))?;
