@@ -18,6 +18,7 @@
 
 mod ablate;
 mod bench;
+mod chaos;
 mod walk;
 
 use std::path::{Path, PathBuf};
@@ -41,6 +42,18 @@ enum Task {
         /// Arguments passed to the benchmarks (a name filter, `--quick`, ...).
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
+    },
+    /// The micro pipeline killed with SIGKILL at seeded random moments and rerun (with `--resume`)
+    /// until it finishes; its outputs must equal an uninterrupted run's, with no temporary file
+    /// left.
+    Chaos {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Kills per command (six commands; export is quick and rarely hit).
+        #[arg(long, default_value_t = 4)]
+        kills: usize,
+        #[arg(long, default_value = "runs/chaos")]
+        out: PathBuf,
     },
     /// The deployment server under 1, 4 and 16 concurrent sessions against the in-process
     /// planning step (`crates/serve/benches/load.rs`).
@@ -103,6 +116,10 @@ pub(crate) fn repo_root() -> Result<PathBuf> {
 fn main() -> Result<()> {
     match Cli::parse().command {
         Task::Bench { args } => bench::bench(&args),
+        Task::Chaos { seed, kills, out } => {
+            let root = repo_root()?;
+            chaos::chaos(&root, &chaos::ChaosArgs { seed, kills, out: root.join(out) })
+        }
         Task::Loadtest => {
             let status = cargo().args(["bench", "--workspace", "--bench", "load"]).status()?;
             anyhow::ensure!(status.success(), "the load bench failed ({status})");

@@ -67,7 +67,7 @@ struct Inputs {
     vlm: Option<String>,
 }
 
-fn read_toml(path: &Path) -> Result<Table> {
+pub(crate) fn read_toml(path: &Path) -> Result<Table> {
     std::fs::read_to_string(path)
         .with_context(|| format!("{}: cannot read", path.display()))?
         .parse()

@@ -8,6 +8,7 @@
 //! <out>/report.json     final metrics, written when the run ends
 //! ```
 
+use std::collections::BTreeMap;
 use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -168,6 +169,9 @@ impl RunDir {
     }
 }
 
+/// A training record's loss terms by name.
+pub type Losses = BTreeMap<String, f64>;
+
 /// `metrics.jsonl`: one JSON object per line, flushed as written.
 #[derive(Debug)]
 pub struct MetricsLog {
@@ -176,6 +180,33 @@ pub struct MetricsLog {
 }
 
 impl MetricsLog {
+    /// The loss terms of the log's first and last training records (a resumed run's log holds
+    /// the records of the invocations before it): what the report says of the whole run when an
+    /// invocation logs no window of its own, or resumes after the first.
+    pub fn train_losses(&self) -> Result<(Option<Losses>, Option<Losses>)> {
+        let text = fs::read_to_string(&self.path)
+            .with_context(|| format!("{}: cannot read", self.path.display()))?;
+        let (mut first, mut last) = (None, None);
+        for (i, line) in text.lines().enumerate() {
+            let record: Value = serde_json::from_str(line)
+                .with_context(|| format!("{}: line {}: malformed JSON", self.path.display(), i + 1))?;
+            if record.get("kind").and_then(Value::as_str) != Some("train") {
+                continue;
+            }
+            let not_losses = ["kind", "step", "lr", "grad_norm", "samples_per_second"];
+            let losses: Losses = record
+                .as_object()
+                .into_iter()
+                .flatten()
+                .filter(|(k, _)| !not_losses.contains(&k.as_str()))
+                .filter_map(|(k, v)| Some((k.clone(), v.as_f64()?)))
+                .collect();
+            first.get_or_insert_with(|| losses.clone());
+            last = Some(losses);
+        }
+        Ok((first, last))
+    }
+
     pub fn append(&mut self, record: &Value) -> Result<()> {
         let mut line = serde_json::to_string(record)?;
         line.push('\n');

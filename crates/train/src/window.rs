@@ -29,8 +29,9 @@ pub struct Window {
     pub seconds: f64,
 }
 
-/// What a run's report says of its training: the first and last window's means, the rows
-/// trained on and the seconds it took (this invocation's).
+/// What a run's report says of its training: the first window's means (the run's, read from its
+/// log when resumed), the last window's, the rows trained on and the seconds it took (this
+/// invocation's).
 #[derive(Default)]
 pub struct Summary {
     pub first: Option<BTreeMap<String, f64>>,
@@ -70,7 +71,8 @@ impl Window {
         Ok(Self { sums, rows: file.rows, seconds: file.seconds })
     }
 
-    fn save(&self, checkpoint: &Path) -> Result<()> {
+    /// Writes the window into `checkpoint` (read back by [`Window::load`]).
+    pub fn save(&self, checkpoint: &Path) -> Result<()> {
         let sums = self.sums.iter().map(|(k, &(sum, n))| (k.clone(), (sum.to_bits(), n))).collect();
         let file = WindowFile { sums, rows: self.rows, seconds: self.seconds };
         std::fs::write(checkpoint.join(WINDOW_FILE), serde_json::to_string(&file)?)?;

@@ -73,7 +73,8 @@ pub struct StageReport {
     /// Where this invocation's training seconds went (absent in runs from before it was kept).
     #[serde(default)]
     pub seconds_by_part: StepParts,
-    /// Each loss term's mean over the first and the last logging window of this invocation.
+    /// Each loss term's mean over the run's first logging window (the same when resumed) and this
+    /// invocation's last.
     pub first_losses: BTreeMap<String, f64>,
     pub last_losses: BTreeMap<String, f64>,
     /// On validation rows, planning as at inference (student forcing): `L_act`, occupancy
@@ -133,18 +134,65 @@ pub fn fit_to_tokenizer(mut vlm: Qwen3VlConfig, tokenizer: &Tokenizer, path: &Pa
     Ok(vlm)
 }
 
-/// Stage 2's `--from`, checked to be a finished stage-1 run.
+/// The file of a stage-2 run that records its `--from`, so that a run stopped before its first
+/// checkpoint can start again from the same stage-1 run with `--resume` alone.
+const FROM_FILE: &str = "from.json";
+
+/// Stage 2's stage-1 run: `--from`, or for `--resume` the one the run recorded; checked to be a
+/// finished stage-1 run unless the stage resumes from a checkpoint (which holds the weights).
 fn stage1_run(args: &StageArgs) -> Result<Option<PathBuf>> {
-    if args.stage == StageKind::One || args.resume {
+    if args.stage == StageKind::One {
         return Ok(None);
     }
-    let from = args.from.clone().context("stage 2 needs --from, a stage-1 run directory")?;
+    let recorded = args.out.join(FROM_FILE);
+    let from = match &args.from {
+        Some(from) => from.clone(),
+        None if args.resume && recorded.is_file() => {
+            let text = std::fs::read_to_string(&recorded)
+                .with_context(|| format!("{}: cannot read", recorded.display()))?;
+            let value: serde_json::Value =
+                serde_json::from_str(&text).with_context(|| format!("{}: not JSON", recorded.display()))?;
+            let path = value["stage1"]
+                .as_str()
+                .with_context(|| format!("{}: no `stage1` path", recorded.display()))?;
+            PathBuf::from(path)
+        }
+        None if args.resume => return Ok(None),
+        None => bail!("stage 2 needs --from, a stage-1 run directory"),
+    };
+    if !args.resume {
+        check_finished_stage1(&from)?;
+    }
+    Ok(Some(from))
+}
+
+fn check_finished_stage1(from: &Path) -> Result<()> {
     // `report.json` is written last: without it the run did not finish.
     for file in [MODEL_FILE, TOKENIZER_FILE, VLM_CONFIG_FILE, crate::run_dir::REPORT_FILE] {
         if !from.join(file).is_file() {
             bail!("{}: no {file}; is it a finished `train stage1` run?", from.display());
         }
     }
+    Ok(())
+}
+
+/// Stage 2's stage-1 run once the run directory is open: needed (and checked) when the stage
+/// starts from step 0, new or resumed, and then recorded in the run directory.
+fn starting_point(stage: StageKind, setup: &Setup, from: Option<PathBuf>) -> Result<Option<PathBuf>> {
+    if stage == StageKind::One || setup.resume_from.is_some() {
+        return Ok(from);
+    }
+    let root = setup.run.root();
+    let from = from.with_context(|| {
+        format!(
+            "{}: the run stopped before its first checkpoint and records no stage-1 run; pass --from",
+            root.display()
+        )
+    })?;
+    check_finished_stage1(&from)?;
+    let record = serde_json::json!({ "stage1": from.to_string_lossy() });
+    data::durable::write_file(&root.join(FROM_FILE), serde_json::to_string_pretty(&record)?.as_bytes())
+        .context("recording the stage-1 run")?;
     Ok(Some(from))
 }
 
@@ -283,6 +331,7 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         Ok(())
     })?;
     let StageData { dataset, train: corpus, val } = data.expect("loaded by the check");
+    let from = starting_point(stage, &setup, from)?;
     let config = setup.config.clone();
     let sc = stage.run_config(&config).clone();
     let tasks = corpus.weighted_tasks(&sc.mix)?;
@@ -326,7 +375,9 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
         Some(checkpoint) => Window::load(checkpoint)?,
         None => Window::default(),
     };
-    let mut summary = Summary::default();
+    // A resumed run's report reads the windows already in its log, as an uninterrupted run's.
+    let (first, last) = metrics.train_losses()?;
+    let mut summary = Summary { first, last: last.unwrap_or_default(), ..Summary::default() };
     let mut parts = StepParts::default();
     let stepper = StageStep { inputs, stage, run: &sc, tasks, span_nav: &config.span_nav, seed: config.seed };
     let model = std::thread::scope(|scope| -> Result<SpanNav> {

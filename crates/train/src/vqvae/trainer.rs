@@ -24,6 +24,7 @@ use crate::config::TrainConfig;
 use crate::progress::step_bar;
 use crate::run_dir::{MetricsLog, RunDir, VQVAE_WEIGHTS_FILE};
 use crate::setup::{Setup, check_grid, open_dataset, setup};
+use crate::window::Window;
 
 const MODEL_CHECKPOINT: &str = "model.bpk";
 const OPTIMIZER_CHECKPOINT: &str = "optimizer.bpk";
@@ -115,52 +116,24 @@ fn log_validation(log: &mut MetricsLog, step: u64, epoch: u64, e: &Evaluation) -
     log.append(&record.into())
 }
 
-/// Mean of the loss terms over a logging window.
-#[derive(Default)]
-struct Window {
-    sums: [f64; 4],
-    grad_norm: f64,
-    steps: u64,
-    started: Option<Instant>,
-}
-
-impl Window {
-    /// Starts the window's clock unless it runs already.
-    fn begin(&mut self) {
-        self.started.get_or_insert_with(Instant::now);
-    }
-
-    fn add(&mut self, l: &StepLosses, grad_norm: f64) {
-        for (s, v) in self.sums.iter_mut().zip([l.loss, l.bce, l.lovasz, l.vq]) {
-            *s += f64::from(v);
-        }
-        self.grad_norm += grad_norm;
-        self.steps += 1;
-    }
-
-    fn mean(&self) -> StepLosses {
-        let n = self.steps.max(1) as f64;
-        let [loss, bce, lovasz, vq] = self.sums.map(|s| (s / n) as f32);
-        StepLosses { loss, bce, lovasz, vq }
-    }
-}
-
-/// A checkpoint of the run: weights, optimizer state, `state.json`, code counts, and the run's
-/// `config.toml` (`config_text`).
+/// A checkpoint of the run: weights, optimizer state, `state.json`, code counts, the logging
+/// window it was taken in, and the run's `config.toml` (`config_text`).
 struct CheckpointContents<'a> {
     pretrainer: &'a Pretrainer,
     state: &'a TrainState,
     code_counts: &'a [u64],
+    window: &'a Window,
     config_text: &'a str,
 }
 
 fn save_checkpoint(run: &RunDir, keep: usize, contents: CheckpointContents) -> Result<()> {
-    let CheckpointContents { pretrainer, state, code_counts, config_text } = contents;
+    let CheckpointContents { pretrainer, state, code_counts, window, config_text } = contents;
     run.checkpoints(keep).save(state.step, |dir| {
         pretrainer.model.clone().save_file(dir.join(MODEL_CHECKPOINT))?;
         pretrainer.optimizer.save(dir.join(OPTIMIZER_CHECKPOINT))?;
         state.save(dir)?;
         std::fs::write(dir.join(CODE_COUNTS_CHECKPOINT), serde_json::to_string(code_counts)?)?;
+        window.save(dir)?;
         std::fs::write(dir.join(crate::run_dir::CONFIG_FILE), config_text)?;
         Ok(())
     })?;
@@ -237,7 +210,11 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
     let bar = step_bar(start, end);
     bar.set_prefix("vqvae");
     let mut order = (u64::MAX, Vec::new());
-    let mut window = Window::default();
+    // A resumed run's first record covers the same steps as the uninterrupted run's.
+    let mut window = match &resume_from {
+        Some(checkpoint) => Window::load(checkpoint)?,
+        None => Window::default(),
+    };
     let mut train_seconds = 0.0;
     let mut last_validation: Option<(u64, Evaluation)> = None;
     for step in start..end {
@@ -245,7 +222,6 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
         if order.0 != epoch {
             order = (epoch, epoch_order(&train, config.seed, epoch));
         }
-        window.begin();
         let at = in_epoch as usize * vq.batch_size;
         let batch = occupancy_batch(&dataset, &order.1[at..at + vq.batch_size], &device)?;
         let started = Instant::now();
@@ -262,27 +238,40 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
             pretrainer.model.quantizer = codebook;
             code_counts.fill(0);
         }
-        train_seconds += started.elapsed().as_secs_f64();
-        window.add(&out.losses, grad_norm);
+        let seconds = started.elapsed().as_secs_f64();
+        train_seconds += seconds;
+        let l = &out.losses;
+        window.add(&[
+            ("loss", f64::from(l.loss)),
+            ("bce", f64::from(l.bce)),
+            ("lovasz", f64::from(l.lovasz)),
+            ("vq", f64::from(l.vq)),
+            ("grad_norm", grad_norm),
+        ]);
+        window.rows += vq.batch_size as u64;
+        window.seconds += seconds;
         if !out.losses.loss.is_finite() {
             bail!("step {done}: the loss is {} (lr {lr:e}); lower `vqvae.optim.lr`", out.losses.loss);
         }
 
         if done % vq.log_every == 0 || done == end {
-            let mean = window.mean();
-            let seconds = window.started.map_or(0.0, |t| t.elapsed().as_secs_f64());
-            let rate = (window.steps as usize * vq.batch_size) as f64 / seconds.max(1e-9);
-            let mut record = losses_json("", &mean);
+            let means = window.means();
+            let rate = window.rows as f64 / window.seconds.max(1e-9);
+            let mut record: serde_json::Map<String, serde_json::Value> =
+                means.iter().map(|(k, v)| (k.clone(), json!(v))).collect();
             record.insert("kind".into(), json!("train"));
             record.insert("step".into(), json!(done));
             record.insert("epoch".into(), json!(epoch));
             record.insert("lr".into(), json!(lr));
-            record.insert("grad_norm".into(), json!(window.grad_norm / window.steps.max(1) as f64));
             record.insert("samples_per_second".into(), json!(rate));
             metrics.append(&record.into())?;
+            let term = |k: &str| means.get(k).copied().unwrap_or(f64::NAN);
             bar.set_message(format!(
                 "loss {:.4} (bce {:.4} lovasz {:.4} vq {:.4})  {rate:.1} samples/s",
-                mean.loss, mean.bce, mean.lovasz, mean.vq
+                term("loss"),
+                term("bce"),
+                term("lovasz"),
+                term("vq")
             ));
             window = Window::default();
         }
@@ -314,6 +303,7 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
                 pretrainer: &pretrainer,
                 state: &state,
                 code_counts: &code_counts,
+                window: &window,
                 config_text: &config_text,
             };
             save_checkpoint(&run, vq.keep_checkpoints, contents)?;
@@ -340,8 +330,15 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
     let weights = run.root().join(VQVAE_WEIGHTS_FILE);
     let trained = pretrainer.model.valid();
     data::durable::write_with(&weights, |tmp| {
+        // burn's default header metadata is a hash map, in another order at each save: one entry
+        // keeps the file a function of the weights (runs compare by hash, `cargo xtask chaos`).
         trained
-            .save_into(&mut SafetensorsStore::from_file(tmp).overwrite(true))
+            .save_into(
+                &mut SafetensorsStore::from_file(tmp)
+                    .overwrite(true)
+                    .clear_metadata()
+                    .metadata("producer", "span-nav"),
+            )
             .map_err(|e| std::io::Error::other(e.to_string()))
     })
     .context("cannot write the final weights")?;

@@ -120,7 +120,8 @@ pub struct WorldReport {
     pub train_seconds: f64,
     /// Frame, QA and grounding rows per second of training.
     pub samples_per_second: f64,
-    /// Each loss term's mean over the first and the last logging window of this invocation.
+    /// Each loss term's mean over the run's first logging window (the same when resumed) and this
+    /// invocation's last.
     pub first_losses: BTreeMap<String, f64>,
     pub last_losses: BTreeMap<String, f64>,
     /// On the validation split: `L_depth`, and that of the best constant (each patch position's
@@ -238,7 +239,9 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
         Some(checkpoint) => Window::load(checkpoint)?,
         None => Window::default(),
     };
-    let mut summary = Summary::default();
+    // A resumed run's report reads the windows already in its log, as an uninterrupted run's.
+    let (first, last) = metrics.train_losses()?;
+    let mut summary = Summary { first, last: last.unwrap_or_default(), ..Summary::default() };
     let l = &wc.loss;
     for step in start..end {
         let started = Instant::now();
