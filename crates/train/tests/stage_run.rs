@@ -277,6 +277,40 @@ fn a_run_resumed_inside_a_logging_window_writes_the_same_records() {
     }
 }
 
+/// A stage 2 killed before its first checkpoint starts again with `--resume` alone from the
+/// stage-1 run it recorded (`from.json`), and its records and report equal the uninterrupted
+/// run's; without a record it asks for `--from`.
+#[test]
+fn a_stage_2_killed_before_its_first_checkpoint_restarts_from_its_stage_1() {
+    let _guard = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let config = write_config(tmp.path(), 4, "");
+    let stage1 = tmp.path().join("stage1");
+    run(&args(StageKind::One, Some(config.clone()), &stage1, None, None, false)).unwrap();
+    let straight = tmp.path().join("straight");
+    let report =
+        run(&args(StageKind::Two, Some(config.clone()), &straight, Some(stage1.clone()), None, false))
+            .unwrap();
+    // What a kill before the first checkpoint leaves: the run directory without checkpoints.
+    let killed = tmp.path().join("killed");
+    run(&args(StageKind::Two, Some(config.clone()), &killed, Some(stage1.clone()), Some(1), false)).unwrap();
+    fs::remove_dir_all(killed.join("checkpoints")).unwrap();
+    fs::remove_file(killed.join("report.json")).unwrap();
+    let resumed = run(&args(StageKind::Two, None, &killed, None, None, true)).unwrap();
+    let untimed = |out: &Path| {
+        let mut records = train_records(out);
+        records.iter_mut().for_each(|r| drop(r.as_object_mut().unwrap().remove("samples_per_second")));
+        records
+    };
+    assert_eq!(untimed(&straight), untimed(&killed));
+    assert_eq!((resumed.val_act, resumed.first_losses), (report.val_act, report.first_losses));
+    // Without the record, a restart needs `--from`.
+    fs::remove_dir_all(killed.join("checkpoints")).unwrap();
+    fs::remove_file(killed.join("from.json")).unwrap();
+    let err = run(&args(StageKind::Two, None, &killed, None, None, true)).unwrap_err();
+    assert!(format!("{err:#}").contains("pass --from"), "{err:#}");
+}
+
 #[test]
 fn bad_input_stops_before_any_step() {
     let _guard = serial();
