@@ -222,7 +222,7 @@ fn run_to_end(
             if dir.join(step.done).exists() {
                 break;
             }
-            let resume = dir.join(Path::new(step.done).parent().unwrap_or(Path::new(""))).exists();
+            let resume = started(dir, step);
             let mut child =
                 command(resume).spawn().with_context(|| format!("{}: cannot start", step.name))?;
             let wait = took.mul_f64(0.05 + 0.9 * rng.unit());
@@ -236,13 +236,19 @@ fn run_to_end(
         }
     }
     if !dir.join(step.done).exists() {
-        let resume = dir.join(Path::new(step.done).parent().unwrap_or(Path::new(""))).exists();
-        let status = command(resume).status()?;
+        let status = command(started(dir, step)).status()?;
         if !status.success() {
             bail!("{} in {} failed ({status}) after {landed} kills", step.name, dir.display());
         }
     }
     Ok((tried, landed))
+}
+
+/// Whether a run of `step` has begun in `dir`: its run directory holds `config.toml` (a kill
+/// between creating the directory and writing it leaves nothing to resume; a new run accepts
+/// that directory).
+fn started(dir: &Path, step: &Step) -> bool {
+    dir.join(Path::new(step.done).parent().unwrap_or(Path::new(""))).join("config.toml").exists()
 }
 
 /// Keys whose values are timings, which differ between any two runs.
@@ -253,12 +259,16 @@ fn is_timing(key: &str) -> bool {
 /// Every difference between the two sandboxes' outputs, and every temporary file left.
 fn compare_trees(straight: &Path, killed: &Path) -> Result<Vec<String>> {
     let mut problems = Vec::new();
+    let sandboxes = [straight, killed]
+        .map(|p| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_owned()).to_string_lossy().into_owned());
     let (mut a, mut b) = (Vec::new(), Vec::new());
     list_files(straight, straight, &mut a)?;
     list_files(killed, killed, &mut b)?;
     for path in &b {
         if path.to_string_lossy().contains(".partial") {
             problems.push(format!("{} left behind", path.display()));
+        } else if !a.contains(path) {
+            problems.push(format!("{}: only in the killed run", path.display()));
         }
     }
     let skipped =
@@ -269,9 +279,11 @@ fn compare_trees(straight: &Path, killed: &Path) -> Result<Vec<String>> {
             problems.push(format!("{}: missing", path.display()));
             continue;
         }
-        let (bx, by) = (std::fs::read(&x)?, std::fs::read(&y)?);
+        let (bx, mut by) = (std::fs::read(&x)?, std::fs::read(&y)?);
         let name = path.to_string_lossy();
         let equal = if name.ends_with(".json") || name.ends_with(".jsonl") {
+            // A path recorded in a run (stage 2's `from.json`) names its own sandbox.
+            by = String::from_utf8_lossy(&by).replace(&sandboxes[1], &sandboxes[0]).into_bytes();
             let lines = |bytes: &[u8]| -> Result<Vec<Value>> {
                 String::from_utf8_lossy(bytes)
                     .lines()

@@ -22,7 +22,7 @@ fn partial_path(path: &Path) -> io::Result<PathBuf> {
 
 /// Removes the temporary copies `.{name}.partial-{pid}` (files or directories) in `dir` that
 /// writers of killed processes left, where `/proc` tells which processes live (elsewhere they are
-/// kept). Every writer of `name` calls it before it writes, so a kill leaves no such file past
+/// kept). It assumes the writers share one PID namespace (not containers sharing a volume). Every writer of `name` calls it before it writes, so a kill leaves no such file past
 /// the next write.
 pub fn remove_stale_partials(dir: &Path, name: &str) -> io::Result<()> {
     if !Path::new("/proc/self").exists() {
@@ -36,7 +36,11 @@ pub fn remove_stale_partials(dir: &Path, name: &str) -> io::Result<()> {
         if pid.parse::<u32>().is_ok() && !Path::new("/proc").join(pid).exists() {
             let path = entry.path();
             let removed = if path.is_dir() { fs::remove_dir_all(&path) } else { fs::remove_file(&path) };
-            removed.map_err(|e| naming(&path, e))?;
+            // Another writer may have removed it first.
+            match removed {
+                Err(e) if e.kind() != io::ErrorKind::NotFound => return Err(naming(&path, e)),
+                _ => {}
+            }
         }
     }
     Ok(())

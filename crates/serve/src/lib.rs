@@ -43,6 +43,9 @@ pub struct ServerConfig {
     pub request_timeout: Duration,
     /// Steps planned at once (blocking workers sharing the model).
     pub workers: usize,
+    /// Steps a session takes before it must be reset: its history, and each step's cost, grow
+    /// with every step.
+    pub max_steps_per_session: usize,
     /// Without a stop output, a plan whose last waypoint is closer than this (metres) is a stop.
     pub stop_distance: f64,
     /// With a token, every route but `/healthz` needs `Authorization: Bearer <token>`.
@@ -59,6 +62,7 @@ impl Default for ServerConfig {
             idle_timeout: Duration::from_secs(600),
             request_timeout: Duration::from_secs(30),
             workers: 2,
+            max_steps_per_session: 2000,
             stop_distance: 0.25,
             token: None,
             compat: None,
@@ -90,6 +94,10 @@ impl AppState {
         };
         anyhow::ensure!(config.workers > 0, "--workers: expected at least 1, got 0");
         anyhow::ensure!(config.max_sessions > 0, "--max-sessions: expected at least 1, got 0");
+        anyhow::ensure!(
+            config.max_steps_per_session > 0,
+            "--max-steps-per-session: expected at least 1, got 0"
+        );
         Ok(Self {
             bundle,
             robot,
@@ -116,11 +124,14 @@ pub fn router(state: Arc<AppState>) -> Router {
     app.fallback(routes::no_route)
         .layer(axum::middleware::from_fn_with_state(state.clone(), middleware::authorize))
         .layer(axum::middleware::from_fn_with_state(state.clone(), middleware::time_limit))
-        .layer(DefaultBodyLimit::max(state.config.max_body_bytes))
+        // One body limit, tower-http's, for every route and for bodies with or without a length
+        // (axum's own on top would wrap a chunked body's overflow twice, which its multipart
+        // extractor then answers with 500).
+        .layer(DefaultBodyLimit::disable())
         .layer(tower_http::limit::RequestBodyLimitLayer::new(state.config.max_body_bytes))
         .layer(axum::middleware::from_fn(middleware::json_errors))
-        .layer(axum::middleware::from_fn(middleware::log))
         .layer(tower_http::catch_panic::CatchPanicLayer::custom(middleware::panic_response))
+        .layer(axum::middleware::from_fn(middleware::log))
         .with_state(state)
 }
 

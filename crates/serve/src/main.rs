@@ -47,6 +47,9 @@ struct Cli {
     /// Steps planned at once (blocking workers sharing the model).
     #[arg(long, default_value_t = ServerConfig::default().workers)]
     workers: usize,
+    /// Steps a session takes before it must be reset (its history grows with each).
+    #[arg(long, default_value_t = ServerConfig::default().max_steps_per_session)]
+    max_steps_per_session: usize,
     /// Without a stop output, a plan ending closer than this many metres is a stop.
     #[arg(long, default_value_t = ServerConfig::default().stop_distance)]
     stop_distance: f64,
@@ -111,6 +114,7 @@ fn run(cli: Cli) -> Result<()> {
         idle_timeout: seconds(cli.idle_timeout_s, "--idle-timeout-s")?,
         request_timeout: seconds(cli.request_timeout_s, "--request-timeout-s")?,
         workers: cli.workers,
+        max_steps_per_session: cli.max_steps_per_session,
         stop_distance: cli.stop_distance,
         token,
         compat,

@@ -55,6 +55,7 @@ pub async fn info(State(state): State<Arc<AppState>>) -> Json<Value> {
             "idle_timeout_s": state.config.idle_timeout.as_secs_f64(),
             "request_timeout_s": state.config.request_timeout.as_secs_f64(),
             "workers": state.config.workers,
+            "max_steps_per_session": state.config.max_steps_per_session,
         },
         "stop_distance": state.config.stop_distance,
         "compat": state.config.compat.as_ref().map(|(c, _)| c.route()),
@@ -233,6 +234,16 @@ pub async fn step(
             StatusCode::CONFLICT,
             "stale_seq",
             format!("`seq` {} is not newer than the session's last step ({last})", request.seq),
+        ));
+    }
+    let limit = state.config.max_steps_per_session;
+    if guard.planner.steps() >= limit {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "session_full",
+            format!(
+                "the session has taken {limit} steps, the server's limit (--max-steps-per-session); reset it or open another"
+            ),
         ));
     }
     let cameras = state.robot.cameras.clone();

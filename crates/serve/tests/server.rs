@@ -175,7 +175,16 @@ fn malformed_requests_and_every_limit_are_json_errors_and_the_server_lives_on() 
     bundle(tmp.path());
     let mut server = Server::start(
         &tmp.path().join("bundle"),
-        &["--max-sessions", "3", "--max-body-bytes", "200000", "--idle-timeout-s", "1.5"],
+        &[
+            "--max-sessions",
+            "3",
+            "--max-body-bytes",
+            "200000",
+            "--idle-timeout-s",
+            "1.5",
+            "--max-steps-per-session",
+            "2",
+        ],
     );
     let url = server.url.clone();
     let id = open(&url, json!({ "task": "vln", "instruction": "go to the door" }));
@@ -254,8 +263,38 @@ fn malformed_requests_and_every_limit_are_json_errors_and_the_server_lives_on() 
         let (status, reply) = post_multipart(&session, &multipart(&[("json", seq), ("front", &noise)]));
         assert!((400..500).contains(&status), "noise: {status} {reply}");
     }
+    // A chunked body (no length) over the limit is refused as it is read.
+    let mut stream = TcpStream::connect(&server.addr).unwrap();
+    write!(
+        stream,
+        "POST /v1/sessions/{id}/step HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Type: multipart/form-data; boundary={BOUNDARY}\r\nTransfer-Encoding: chunked\r\n\r\n"
+    )
+    .unwrap();
+    let chunk = vec![b'a'; 65536];
+    for _ in 0..5 {
+        if write!(stream, "{:x}\r\n", chunk.len())
+            .and_then(|()| stream.write_all(&chunk))
+            .and_then(|()| stream.write_all(b"\r\n"))
+            .is_err()
+        {
+            break;
+        }
+    }
+    let _ = stream.write_all(b"0\r\n\r\n");
+    let reply = http_reply(stream);
+    assert!(reply.starts_with("HTTP/1.1 413") && reply.contains("\"body_too_large\""), "{reply}");
     // None of those planned: the session's first step is still open to any `seq`.
-    assert_eq!(post_multipart(&session, &multipart(&[("json", br#"{"seq": 0}"#), ("front", &png)])).0, 200);
+    let step_at = |seq: u64| {
+        post_multipart(
+            &session,
+            &multipart(&[("json", format!("{{\"seq\": {seq}}}").as_bytes()), ("front", &png)]),
+        )
+    };
+    assert_eq!(step_at(0).0, 200);
+    // The second step is the session's last (`--max-steps-per-session 2`).
+    assert_eq!(step_at(1).0, 200);
+    let (status, e) = step_at(2);
+    assert_eq!((status, e["error"]["code"].as_str()), (409, Some("session_full")), "{e}");
 
     // The session cap, then idle expiry frees the places.
     open(&url, json!({ "task": "vln", "instruction": "a" }));

@@ -207,6 +207,17 @@ impl MetricsLog {
         Ok((first, last))
     }
 
+    /// Whether the log holds a record of `kind` at `step` (a run resumed at its last step finds
+    /// the final validation its killed invocation already wrote).
+    pub fn has_record(&self, kind: &str, step: u64) -> Result<bool> {
+        let text = fs::read_to_string(&self.path)
+            .with_context(|| format!("{}: cannot read", self.path.display()))?;
+        Ok(text.lines().filter_map(|l| serde_json::from_str::<Value>(l).ok()).any(|r| {
+            r.get("kind").and_then(Value::as_str) == Some(kind)
+                && r.get("step").and_then(Value::as_u64) == Some(step)
+        }))
+    }
+
     pub fn append(&mut self, record: &Value) -> Result<()> {
         let mut line = serde_json::to_string(record)?;
         line.push('\n');

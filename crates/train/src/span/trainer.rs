@@ -190,6 +190,8 @@ fn starting_point(stage: StageKind, setup: &Setup, from: Option<PathBuf>) -> Res
         )
     })?;
     check_finished_stage1(&from)?;
+    // Absolute, so that a resume from another working directory finds the same run.
+    let from = std::fs::canonicalize(&from).with_context(|| format!("{}: cannot resolve", from.display()))?;
     let record = serde_json::json!({ "stage1": from.to_string_lossy() });
     data::durable::write_file(&root.join(FROM_FILE), serde_json::to_string_pretty(&record)?.as_bytes())
         .context("recording the stage-1 run")?;
@@ -471,7 +473,10 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
     record.insert("latent_constant".into(), json!(report.val_latent_constant));
     record.insert("qa".into(), json!(report.val_qa));
     record.insert("stop".into(), json!(report.val_stop));
-    metrics.append(&record.into())?;
+    // A run resumed at its last step may find this record written by the killed invocation.
+    if !(start == end && metrics.has_record("val", report.steps)?) {
+        metrics.append(&record.into())?;
+    }
     setup.run.write_report(&report)?;
     let series = crate::plot::train_series(
         &setup.run.root().join(crate::run_dir::METRICS_FILE),

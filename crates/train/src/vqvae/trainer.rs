@@ -323,7 +323,10 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
                 vq.batch_size,
                 &inference,
             )?;
-            log_validation(&mut metrics, steps, steps / steps_per_epoch, &e)?;
+            // Resumed at the last step: the killed invocation may have logged it already.
+            if !metrics.has_record("val", steps)? {
+                log_validation(&mut metrics, steps, steps / steps_per_epoch, &e)?;
+            }
             e
         }
     };
