@@ -311,6 +311,66 @@ fn a_stage_2_killed_before_its_first_checkpoint_restarts_from_its_stage_1() {
     assert!(format!("{err:#}").contains("pass --from"), "{err:#}");
 }
 
+/// The small version of `cargo xtask chaos`: the `train` binary killed with SIGKILL at several
+/// moments of each stage (before and after checkpoints) and rerun with `--resume` to the end;
+/// its records and reports equal the uninterrupted runs'.
+#[test]
+fn stages_killed_at_random_moments_resume_to_the_uninterrupted_runs() {
+    let _guard = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let config = write_config(tmp.path(), 8, "");
+    let straight = tmp.path().join("straight");
+    let killed = tmp.path().join("killed");
+    let mut landed = 0;
+    for (stage, kind) in [("stage1", StageKind::One), ("stage2", StageKind::Two)] {
+        let from = (kind == StageKind::Two).then(|| straight.join("stage1"));
+        let started = std::time::Instant::now();
+        let report =
+            run(&args(kind, Some(config.clone()), &straight.join(stage), from, None, false)).unwrap();
+        let took = started.elapsed();
+        let out = killed.join(stage);
+        let command = |resume: bool| {
+            let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_train"));
+            c.arg(stage).arg("--config").arg(&config).arg("--out").arg(&out);
+            if kind == StageKind::Two {
+                c.arg("--from").arg(killed.join("stage1"));
+            }
+            if resume {
+                c.arg("--resume");
+            }
+            c.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+            c
+        };
+        for fraction in [0.2, 0.5, 0.8, 1.1] {
+            if out.join("report.json").exists() {
+                break;
+            }
+            let mut child = command(out.join("config.toml").exists()).spawn().unwrap();
+            std::thread::sleep(took.mul_f64(fraction));
+            if child.try_wait().unwrap().is_none() {
+                child.kill().unwrap();
+                landed += 1;
+            }
+            child.wait().unwrap();
+        }
+        if !out.join("report.json").exists() {
+            assert!(command(out.join("config.toml").exists()).status().unwrap().success());
+        }
+        let untimed = |dir: &Path| {
+            let text = fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+            let mut records: Vec<Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+            records.iter_mut().for_each(|r| drop(r.as_object_mut().unwrap().remove("samples_per_second")));
+            records
+        };
+        assert_eq!(untimed(&straight.join(stage)), untimed(&out), "{stage}");
+        let resumed: Value =
+            serde_json::from_str(&fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+        assert_eq!(resumed["val_act"].as_f64(), Some(report.val_act), "{stage}");
+        assert_eq!(resumed["first_losses"], serde_json::to_value(&report.first_losses).unwrap(), "{stage}");
+    }
+    assert!(landed >= 2, "only {landed} kills landed before the runs ended by themselves");
+}
+
 #[test]
 fn bad_input_stops_before_any_step() {
     let _guard = serial();
