@@ -51,7 +51,21 @@ pub struct Trajectory {
     pub waypoints: Vec<Waypoint>,
 }
 
+/// The plans' stop rule where a policy makes no stop decision of its own: a plan stops when its
+/// last waypoint (`[x, y]` in the robot frame, metres) lies closer than `stop_distance` to the
+/// robot; a plan without waypoints stops. The closed loop, the open loop and the server share it.
+pub fn plan_stops(last_waypoint: Option<[f64; 2]>, stop_distance: f64) -> bool {
+    last_waypoint.map_or(0.0, |[x, y]| x.hypot(y)) < stop_distance
+}
+
 impl Trajectory {
+    /// A model's plan rows `[x, y, θ]` (`f32`, the robot frame) as a trajectory.
+    pub fn from_rows(rows: &[[f32; 3]]) -> Self {
+        let waypoints =
+            rows.iter().map(|&[x, y, t]| Waypoint { x: x.into(), y: y.into(), theta: t.into() }).collect();
+        Self { waypoints }
+    }
+
     /// Resamples a world-frame `path` at a fixed arc-length `spacing` (metres) and expresses the
     /// result relative to `origin`.
     ///

@@ -126,7 +126,9 @@ fn in_process_ms(bundle: &Bundle, frames: &[RgbImage], steps: usize) -> Vec<f64>
     (0..steps + 2)
         .filter_map(|k| {
             let start = Instant::now();
-            session.step_images(&frames[k % frames.len()..][..1], &suffix, &bundle.processor).unwrap();
+            session
+                .step_images(std::slice::from_ref(&frames[k % frames.len()]), &suffix, &bundle.processor)
+                .unwrap();
             (k >= 2).then(|| start.elapsed().as_secs_f64() * 1e3)
         })
         .collect()

@@ -1,7 +1,7 @@
 //! A plan in the terms of the peers' robot clients: VLN-CE's discrete actions (StreamVLN) and a
 //! dense 2-D path from the robot (InternNav).
 
-use std::f64::consts::PI;
+use data::wrap_angle;
 
 /// VLN-CE's discrete actions, as StreamVLN's and InternNav's clients execute them.
 pub const STOP: u8 = 0;
@@ -42,7 +42,7 @@ pub fn discrete_actions(waypoints: &[[f32; 3]], stop: bool, sizes: ActionSizes, 
             if dx.hypot(dy) < sizes.forward / 2.0 {
                 continue 'waypoints;
             }
-            let off = wrap(dy.atan2(dx) - yaw);
+            let off = wrap_angle(dy.atan2(dx) - yaw);
             if off > sizes.turn / 2.0 {
                 actions.push(LEFT);
                 yaw += sizes.turn;
@@ -58,11 +58,6 @@ pub fn discrete_actions(waypoints: &[[f32; 3]], stop: bool, sizes: ActionSizes, 
         break;
     }
     if actions.is_empty() { vec![STOP] } else { actions }
-}
-
-fn wrap(angle: f64) -> f64 {
-    let a = (angle + PI).rem_euclid(2.0 * PI) - PI;
-    if a == -PI { PI } else { a }
 }
 
 /// `points` points `[x, y]` evenly spaced by arc length along the path from the robot (the

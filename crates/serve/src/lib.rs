@@ -92,12 +92,12 @@ impl AppState {
                 "the bundle does not record its robot's cameras and grid (it predates them); export it again with `train export`"
             );
         };
-        anyhow::ensure!(config.workers > 0, "--workers: expected at least 1, got 0");
-        anyhow::ensure!(config.max_sessions > 0, "--max-sessions: expected at least 1, got 0");
-        anyhow::ensure!(
-            config.max_steps_per_session > 0,
-            "--max-steps-per-session: expected at least 1, got 0"
-        );
+        data::config::require_counts(&[
+            ("--workers", config.workers),
+            ("--max-sessions", config.max_sessions),
+            ("--max-steps-per-session", config.max_steps_per_session),
+        ])
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(Self {
             bundle,
             robot,

@@ -5,6 +5,7 @@ use base64::Engine;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use data::GridSpec;
 use data::dataset::TaskKind;
+use data::trajectory::plan_stops;
 use model::span_nav::{Bundle, Plan, nav_suffix};
 use serde::Serialize;
 use std::sync::Arc;
@@ -85,9 +86,8 @@ pub fn plan_step(
 }
 
 fn reply(plan: Plan, occupancy: Option<GridSpec>, stop_distance: f64) -> Result<PlanReply, ApiError> {
-    let stop = plan.stops().unwrap_or_else(|| {
-        plan.trajectory.last().map_or(0.0, |w| f64::from(w[0]).hypot(f64::from(w[1]))) < stop_distance
-    });
+    let last = plan.trajectory.last().map(|w| [f64::from(w[0]), f64::from(w[1])]);
+    let stop = plan.stops().unwrap_or_else(|| plan_stops(last, stop_distance));
     let occupancy = match occupancy.and_then(|grid| plan.occupancy(grid).map(|cells| (grid, cells))) {
         Some((grid, cells)) => {
             let cells = cells.map_err(|e| ApiError::internal(e.to_string()))?;

@@ -7,11 +7,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::episodes::DEFAULT_SUCCESS_DISTANCE;
 
-/// The harness's stop rule: a plan stops when its last waypoint (`[x, y]` in the robot frame,
-/// metres) lies closer than `stop_distance` to the robot; a plan without waypoints stops.
-pub fn plan_stops(last_waypoint: Option<[f64; 2]>, stop_distance: f64) -> bool {
-    last_waypoint.map_or(0.0, |[x, y]| x.hypot(y)) < stop_distance
-}
+/// The harness's stop rule (shared with the server).
+pub use data::trajectory::plan_stops;
 
 /// The success distance per task, metres (VLN-CE's 3 m by default).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

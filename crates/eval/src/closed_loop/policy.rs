@@ -241,12 +241,7 @@ impl Policy for SpanNavPolicy<'_> {
         let plan =
             session.step_images(o.frames, &self.bundle.tokenizer.encode(&suffix)?, &self.bundle.processor)?;
         let stop = plan.stops();
-        let waypoints = plan
-            .trajectory
-            .iter()
-            .map(|&[x, y, t]| Waypoint { x: x.into(), y: y.into(), theta: t.into() })
-            .collect();
         let occupancy = plan.occupancy(self.grid).transpose()?;
-        Ok(Planned { trajectory: Trajectory { waypoints }, occupancy, stop })
+        Ok(Planned { trajectory: Trajectory::from_rows(&plan.trajectory), occupancy, stop })
     }
 }

@@ -11,7 +11,7 @@ use base64::engine::general_purpose::STANDARD as BASE64;
 use data::dataset::TaskKind;
 use data::generate::PreparedScene;
 use data::occupancy::OccupancyGrid;
-use data::trajectory::{Trajectory, Waypoint};
+use data::trajectory::Trajectory;
 use data::{CameraSpec, GridSpec};
 use serde::Deserialize;
 use serde_json::{Value, json};
@@ -183,11 +183,6 @@ impl Policy for RemotePolicy {
         let reply: StepReply =
             serde_json::from_value(self.call(request.send(&body[..]), 200)?).context("the step's reply")?;
         self.session = Some((id, task, seq + 1));
-        let waypoints = reply
-            .waypoints
-            .iter()
-            .map(|&[x, y, t]| Waypoint { x: x.into(), y: y.into(), theta: t.into() })
-            .collect();
         let occupancy = match (self.grid, reply.occupancy) {
             (Some(grid), Some(o)) if o.grid == grid => {
                 let bits = BASE64.decode(o.bits.as_bytes()).context("the occupancy's bits")?;
@@ -197,6 +192,6 @@ impl Policy for RemotePolicy {
             (None, _) => None,
         };
         let stop = reply.stop_probability.map(|_| reply.stop);
-        Ok(Planned { trajectory: Trajectory { waypoints }, occupancy, stop })
+        Ok(Planned { trajectory: Trajectory::from_rows(&reply.waypoints), occupancy, stop })
     }
 }
