@@ -157,21 +157,21 @@ fn write_configs(root: &Path, dir: &Path) -> Result<()> {
     std::fs::write(dir.join("data.toml"), toml::to_string(&data)?)?;
     let mut train = crate::walk::read_toml(&root.join("configs/tiny.toml"))?;
     train.insert("dataset".into(), "data".into());
-    let table = |t: &mut toml::Table, key: &str| -> Result<toml::Table> {
+    let table = |t: &toml::Table, key: &str| -> Result<toml::Table> {
         t.get(key)
             .and_then(|v| v.as_table())
             .cloned()
             .with_context(|| format!("configs/tiny.toml has no [{key}]"))
     };
-    let mut vqvae = table(&mut train, "vqvae")?;
+    let mut vqvae = table(&train, "vqvae")?;
     vqvae.insert("log_every".into(), 2.into());
     vqvae.insert("checkpoint_every".into(), 3.into());
     train.insert("vqvae".into(), vqvae.into());
-    let mut vlm = table(&mut train, "vlm")?;
+    let mut vlm = table(&train, "vlm")?;
     vlm.remove("weights");
     train.insert("vlm".into(), vlm.into());
     for (stage, steps) in [("stage1", 10), ("stage2", 6)] {
-        let mut s = table(&mut train, stage)?;
+        let mut s = table(&train, stage)?;
         for (key, value) in [
             ("steps", steps),
             ("batch_size", 4),
@@ -264,15 +264,15 @@ fn compare_trees(straight: &Path, killed: &Path) -> Result<Vec<String>> {
     let (mut a, mut b) = (Vec::new(), Vec::new());
     list_files(straight, straight, &mut a)?;
     list_files(killed, killed, &mut b)?;
+    let skipped =
+        |p: &Path| p.components().any(|c| c.as_os_str() == "checkpoints") || p.ends_with("model.bpk");
     for path in &b {
         if path.to_string_lossy().contains(".partial") {
             problems.push(format!("{} left behind", path.display()));
-        } else if !a.contains(path) {
+        } else if !skipped(path) && !a.contains(path) {
             problems.push(format!("{}: only in the killed run", path.display()));
         }
     }
-    let skipped =
-        |p: &Path| p.components().any(|c| c.as_os_str() == "checkpoints") || p.ends_with("model.bpk");
     for path in a.iter().filter(|p| !skipped(p)) {
         let (x, y) = (straight.join(path), killed.join(path));
         if !y.exists() {

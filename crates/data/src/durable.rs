@@ -20,7 +20,7 @@ fn partial_path(path: &Path) -> io::Result<PathBuf> {
     Ok(path.with_file_name(format!(".{name}.partial-{}", std::process::id())))
 }
 
-/// Removes the temporary copies `.{name}.partial-{pid}` (files or directories) in `dir` that
+/// Removes the temporary copies `.{name}.partial-{pid}[.…]` (files or directories) in `dir` that
 /// writers of killed processes left, where `/proc` tells which processes live (elsewhere they are
 /// kept). It assumes the writers share one PID namespace (not containers sharing a volume). Every writer of `name` calls it before it writes, so a kill leaves no such file past
 /// the next write.
@@ -32,7 +32,10 @@ pub fn remove_stale_partials(dir: &Path, name: &str) -> io::Result<()> {
     let prefix = format!(".{name}.partial-");
     for entry in fs::read_dir(dir).map_err(|e| naming(dir, e))?.flatten() {
         let file_name = entry.file_name();
-        let Some(pid) = file_name.to_str().and_then(|n| n.strip_prefix(&prefix)) else { continue };
+        let Some(rest) = file_name.to_str().and_then(|n| n.strip_prefix(&prefix)) else { continue };
+        // `PID`, or `PID.…` for a file the encoder wrote beside its own target (burn's stores
+        // write `<target>.<pid>-<n>.tmp` and rename it).
+        let pid = rest.split_once('.').map_or(rest, |(pid, _)| pid);
         if pid.parse::<u32>().is_ok() && !Path::new("/proc").join(pid).exists() {
             let path = entry.path();
             let removed = if path.is_dir() { fs::remove_dir_all(&path) } else { fs::remove_file(&path) };
@@ -145,10 +148,13 @@ mod tests {
         // No pid exceeds the kernel's limit (2^22); process 1 lives as long as the machine.
         let (dead, live) =
             (tmp.path().join(".metrics.jsonl.partial-4999999"), tmp.path().join(".metrics.jsonl.partial-1"));
+        // And what an encoder writing the dead temporary file left beside it.
+        let dead_encoder = tmp.path().join(".metrics.jsonl.partial-4999999.4999999-1.tmp");
         fs::write(&dead, b"half").unwrap();
+        fs::write(&dead_encoder, b"half").unwrap();
         fs::write(&live, b"busy").unwrap();
         write_file(&path, b"whole").unwrap();
-        assert!(!dead.exists() && live.exists());
+        assert!(!dead.exists() && !dead_encoder.exists() && live.exists());
         assert_eq!(fs::read(&path).unwrap(), b"whole");
     }
 

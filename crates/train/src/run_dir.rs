@@ -130,8 +130,12 @@ impl RunDir {
         write_atomic(&self.config_path(), toml_text.as_bytes())
     }
 
-    /// Writes `report.json` (atomically).
-    pub fn write_report(&self, report: &impl Serialize) -> Result<()> {
+    /// Ends the run: draws `loss.png` of the training `terms` from the metrics log, then writes
+    /// `report.json`, last, the run's completion marker (a kill between the two leaves the run
+    /// unfinished, to be resumed, never finished without its plot).
+    pub fn finish(&self, report: &impl Serialize, terms: &[&str]) -> Result<()> {
+        let series = crate::plot::train_series(&self.root.join(METRICS_FILE), terms)?;
+        crate::plot::loss_curves(&series, &self.root.join(LOSS_PLOT))?;
         let text = serde_json::to_string_pretty(report)? + "\n";
         write_atomic(&self.root.join(REPORT_FILE), text.as_bytes())
     }

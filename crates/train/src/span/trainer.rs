@@ -36,7 +36,7 @@ use crate::adamw::FusedAdamW;
 use crate::checkpoint::TrainState;
 use crate::config::{StageRun, TrainConfig};
 use crate::progress::step_bar;
-use crate::run_dir::{LOSS_PLOT, MODEL_FILE};
+use crate::run_dir::MODEL_FILE;
 use crate::run_dir::{OPTIMIZER_FILE, write_atomic};
 use crate::setup::{Setup, check_grid, open_dataset, setup};
 use crate::window::{Summary, Window, save_checkpoint};
@@ -193,7 +193,7 @@ fn starting_point(stage: StageKind, setup: &Setup, from: Option<PathBuf>) -> Res
     // Absolute, so that a resume from another working directory finds the same run.
     let from = std::fs::canonicalize(&from).with_context(|| format!("{}: cannot resolve", from.display()))?;
     let record = serde_json::json!({ "stage1": from.to_string_lossy() });
-    data::durable::write_file(&root.join(FROM_FILE), serde_json::to_string_pretty(&record)?.as_bytes())
+    write_atomic(&root.join(FROM_FILE), serde_json::to_string_pretty(&record)?.as_bytes())
         .context("recording the stage-1 run")?;
     Ok(Some(from))
 }
@@ -477,12 +477,7 @@ pub fn run(args: &StageArgs) -> Result<StageReport> {
     if !(start == end && metrics.has_record("val", report.steps)?) {
         metrics.append(&record.into())?;
     }
-    setup.run.write_report(&report)?;
-    let series = crate::plot::train_series(
-        &setup.run.root().join(crate::run_dir::METRICS_FILE),
-        &["loss", "occ", "latent", "act", "act_mode", "qa", "vq", "stop"],
-    )?;
-    crate::plot::loss_curves(&series, &setup.run.root().join(LOSS_PLOT))?;
+    setup.run.finish(&report, &["loss", "occ", "latent", "act", "act_mode", "qa", "vq", "stop"])?;
     Ok(report)
 }
 

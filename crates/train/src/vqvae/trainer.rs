@@ -369,11 +369,6 @@ pub fn run(args: &VqVaeArgs) -> Result<VqVaeReport> {
         codebook_perplexity: evaluation.codebook_perplexity(),
         codebook_usage: evaluation.codebook_usage(),
     };
-    run.write_report(&report)?;
-    let series = crate::plot::train_series(
-        &run.root().join(crate::run_dir::METRICS_FILE),
-        &["loss", "bce", "lovasz", "vq"],
-    )?;
-    crate::plot::loss_curves(&series, &run.root().join(crate::run_dir::LOSS_PLOT))?;
+    run.finish(&report, &["loss", "bce", "lovasz", "vq"])?;
     Ok(report)
 }

@@ -39,7 +39,7 @@ use crate::clip::clip_global_norm;
 use crate::config::{TrainConfig, WorldPretrainRun};
 use crate::param_groups::split_off;
 use crate::progress::step_bar;
-use crate::run_dir::{LOSS_PLOT, METRICS_FILE, MODEL_FILE, OPTIMIZER_FILE, write_atomic};
+use crate::run_dir::{MODEL_FILE, OPTIMIZER_FILE, write_atomic};
 use crate::setup::{open_dataset, setup};
 use crate::span::batch::Inputs;
 use crate::span::losses::qa_loss;
@@ -339,10 +339,7 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
     record["kind"] = json!("val");
     record["step"] = json!(report.steps);
     metrics.append(&record)?;
-    setup.run.write_report(&report)?;
-    let series =
-        crate::plot::train_series(&root.join(METRICS_FILE), &["loss", "depth", "bev", "qa", "grounding"])?;
-    crate::plot::loss_curves(&series, &root.join(LOSS_PLOT))?;
+    setup.run.finish(&report, &["loss", "depth", "bev", "qa", "grounding"])?;
     Ok(report)
 }
 
