@@ -5,7 +5,9 @@
 tests/fixtures/internnav/; `... lerobot` in an environment with `pip install "lerobot==0.3.3"`
 (which writes LeRobot v2.1) writes tests/fixtures/lerobot-v2.1/ (image features) and
 tests/fixtures/lerobot-v2.1-video/ (the camera as a video feature), and in one with
-`pip install "lerobot==0.4.2"` (v3.0) tests/fixtures/lerobot-v3.0/; each with `expected.json`.
+`pip install "lerobot==0.4.2"` (v3.0) tests/fixtures/lerobot-v3.0/, lerobot-v3.0-video/ (AV1)
+lerobot-v3.0-h264/ and lerobot-v3.0-depth/ (a float depth feature); each with `expected.json`. `... video-frames` (with PyAV, which both
+environments have) then writes each video fixture's `frames.json`: the frames FFmpeg decodes.
 
 tests/fixtures/internnav/: a tiny InternData-N1 scene as InternNav's data is laid out,
 written by pyarrow (the parquet writer the dataset's own tools use), PIL (JPEG frames, 16-bit
@@ -152,15 +154,31 @@ def internnav():
 def lerobot():
     """Two episodes of a robot walking a curve, written by LeRobotDataset.create / add_frame /
     save_episode: observation.images.front (image, 24 × 32), observation.state [x, y, yaw],
-    action [v, w]; once with the camera as an image feature, once as a video feature."""
+    action [v, w]; with the camera as an image feature, and as a video feature: AV1 (LeRobot's
+    default codec), and for v3.0 also H.264 (LeRobot's own `encode_video_frames` with
+    `vcodec="h264"`, which PyAV's wheel encodes with libx264)."""
+    import functools
+
+    from lerobot.datasets import lerobot_dataset
     from lerobot.datasets.lerobot_dataset import CODEBASE_VERSION, LeRobotDataset
 
     walks = [
         ("Walk ahead along the corridor.", [(0.1 * k, 0.0, 0.0) for k in range(5)]),
         ("Curve left around the table.", [(0.25 * math.sin(0.3 * k) / 0.3, 0.25 * (1 - math.cos(0.3 * k)) / 0.3, 0.3 * k) for k in range(6)]),
     ]
-    runs = [("lerobot-v3.0", False)] if CODEBASE_VERSION == "v3.0" else [("lerobot-v2.1", False), ("lerobot-v2.1-video", True)]
-    for name, use_videos in runs:
+    # (directory, camera as video, codec, depth feature)
+    if CODEBASE_VERSION == "v3.0":
+        runs = [
+            ("lerobot-v3.0", False, None, False),
+            ("lerobot-v3.0-video", True, None, False),
+            ("lerobot-v3.0-h264", True, "h264", False),
+            ("lerobot-v3.0-depth", False, None, True),
+        ]
+    else:
+        runs = [("lerobot-v2.1", False, None, False), ("lerobot-v2.1-video", True, None, False)]
+    default_encoder = lerobot_dataset.encode_video_frames
+    for name, use_videos, vcodec, with_depth in runs:
+        lerobot_dataset.encode_video_frames = functools.partial(default_encoder, vcodec=vcodec) if vcodec else default_encoder
         root = ROOT.parent / name
         if root.exists():
             import shutil
@@ -172,6 +190,10 @@ def lerobot():
             "observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "yaw"]},
             "action": {"dtype": "float32", "shape": (2,), "names": ["v", "w"]},
         }
+        if with_depth:
+            # Metres along the optical axis, seen by the InternNav fixture's camera (1.25 m up,
+            # 30° down, 79° across): the floor, and in episode 1 a box 1.5 m ahead.
+            features["observation.depth"] = {"dtype": "float32", "shape": (24, 32), "names": ["height", "width"]}
         ds = LeRobotDataset.create("span-nav/fixture", fps=10, features=features, root=root, use_videos=use_videos)
         for e, (task, poses) in enumerate(walks):
             for k, pose in enumerate(poses):
@@ -181,6 +203,8 @@ def lerobot():
                 image[..., 2] = 100 * e
                 state = np.array(pose, dtype=np.float32)
                 frame = {"observation.images.front": image, "observation.state": state, "action": np.array([0.5, 0.0], dtype=np.float32)}
+                if with_depth:
+                    frame["observation.depth"] = (depth_image(box=e == 1) / 1000.0).astype(np.float32)
                 if CODEBASE_VERSION == "v3.0":
                     ds.add_frame({**frame, "task": task})
                 else:
@@ -204,7 +228,36 @@ def lerobot():
         print(f"wrote {root}: {size} bytes")
 
 
+def video_frames():
+    """For every video fixture, the frames FFmpeg decodes (PyAV, the library LeRobot's loaders
+    use, converted to rgb24 by swscale): `frames.json` with each frame's presentation time and
+    channel means, and every pixel of the middle frame. The importer's own decoders are checked
+    against them."""
+    import av
+
+    for root in sorted(ROOT.parent.glob("lerobot-*")):
+        videos = sorted(root.glob("videos/**/*.mp4"))
+        if not videos:
+            continue
+        files = []
+        for path in videos:
+            with av.open(str(path)) as container:
+                stream = container.streams.video[0]
+                frames = [(float(f.pts * stream.time_base), f.to_ndarray(format="rgb24")) for f in container.decode(stream)]
+            middle = frames[len(frames) // 2]
+            files.append({
+                "file": str(path.relative_to(root)),
+                "codec": stream.codec_context.name,
+                "times": [t for t, _ in frames],
+                "means": [[round(float(rgb[..., c].mean()), 3) for c in range(3)] for _, rgb in frames],
+                "middle": {"time": middle[0], "pixels": middle[1].tolist()},
+            })
+        (root / "frames.json").write_text(json.dumps({"files": files}) + "\n")
+        print(f"wrote {root / 'frames.json'}")
+
+
 if __name__ == "__main__":
     import sys
 
-    {"internnav": internnav, "lerobot": lerobot}[sys.argv[1] if len(sys.argv) > 1 else "internnav"]()
+    commands = {"internnav": internnav, "lerobot": lerobot, "video-frames": video_frames}
+    commands[sys.argv[1] if len(sys.argv) > 1 else "internnav"]()

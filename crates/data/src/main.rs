@@ -138,7 +138,8 @@ enum ImportFormat {
     Streamvln,
     /// InternData-N1 (VLN-CE trajectories) in InternNav's per-scene LeRobot v2.1 layout.
     Internnav,
-    /// A LeRobot dataset (v2.0 / v2.1, image features) through a feature mapping (`--config`).
+    /// A LeRobot dataset (v2.0, v2.1, v3.0; image or AV1 / H.264 video features, depth) through a
+    /// feature mapping (`--config`).
     Lerobot,
 }
 

@@ -31,25 +31,23 @@
 use std::path::{Path, PathBuf};
 
 use image::RgbImage;
-use image::imageops::{FilterType, resize};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::table::{Column, Table, TableError, write_table};
 use super::{
-    EpisodeLine, ImportSummary, Splits, VlnWalk, add_vln_episodes, fit_to_camera, read_episode_lines,
-    resized_camera, validate_output,
+    DepthLabels, EpisodeLine, ImportSummary, SourceStep, Splits, StepError, StepOutput, VlnWalk,
+    add_vln_episodes, read_episode_lines, resized_camera, validate_output, write_steps,
 };
 use crate::camera::{CameraMount, CameraSpec};
 use crate::config::{Invalid, Validate, require_positive_all};
 use crate::dataset::{
-    DatasetError, DatasetSpec, DatasetWriter, EpisodeRecord, Generator, StepRecord, metres_to_millimetres,
+    DatasetError, DatasetSpec, DatasetWriter, EpisodeRecord, Generator, metres_to_millimetres,
     millimetres_to_metres,
 };
 use crate::grid::GridSpec;
 use crate::pose::Pose2;
-use crate::realworld::{DepthFrame, DepthImage, DepthOccupancyConfig, depth_to_occupancy};
-use crate::trajectory::Trajectory;
+use crate::realworld::{DepthImage, DepthOccupancyConfig};
 
 /// Joins the instructions of one episode's `tasks[0]`.
 pub const INSTRUCTION_SEP: &str = "<INSTRUCTION_SEP>";
@@ -229,14 +227,6 @@ fn frame_name(episode: i64, frame: usize, extension: &str) -> String {
     format!("episode_{episode:06}_{frame}.{extension}")
 }
 
-/// One source step, read and checked.
-struct SourceStep {
-    time: f64,
-    pose: Pose2,
-    rgb: RgbImage,
-    depth: DepthImage,
-}
-
 /// An episode read and checked, its frames decoded.
 struct Loaded {
     scene: String,
@@ -343,7 +333,7 @@ fn load(
         {
             return Err(fail(format!("frame {k} is {:?}; frame 0 is {first:?}", rgb.dimensions())));
         }
-        steps.push(SourceStep { time: times[k] - times[0], pose: poses[k], rgb, depth });
+        steps.push(SourceStep { time: times[k] - times[0], pose: poses[k], rgb, depth: Some(depth) });
     }
     Ok(Loaded { scene: scene.to_owned(), episode, instructions, steps })
 }
@@ -389,14 +379,6 @@ fn create(
     Ok((DatasetWriter::create(out, spec)?, camera))
 }
 
-/// `depth` resized to `camera` (nearest neighbour, so no depth is made up between surfaces).
-fn fit_depth(depth: &DepthImage, camera: &CameraSpec) -> Vec<f32> {
-    let grey =
-        image::ImageBuffer::<image::Luma<f32>, &[f32]>::from_raw(depth.width, depth.height, &depth.depth[..])
-            .expect("a depth image holds width · height values");
-    resize(&grey, camera.width, camera.height, FilterType::Nearest).into_raw()
-}
-
 /// Writes `episode`'s frames, depth and occupancy labels and its episodes (one per instruction,
 /// or the first), counting them in `summary`.
 fn write_episode(
@@ -416,37 +398,20 @@ fn write_episode(
         episode: episode.episode,
         message,
     };
-    let poses: Vec<Pose2> = episode.steps.iter().map(|s| s.pose).collect();
-    let times: Vec<f64> = episode.steps.iter().map(|s| s.time).collect();
-    // Labelled, resized and encoded in parallel (the writer takes files from several threads).
-    let written = episode
-        .steps
-        .into_par_iter()
-        .enumerate()
-        .map(|(k, step)| {
-            let frame = DepthFrame { image: &step.depth, camera: &source_camera, pose: step.pose };
-            let labels = depth_to_occupancy(&[frame], &config.grid, &config.occupancy)
-                .map_err(|e| fail(format!("frame {k}: depth to occupancy: {e}")))?;
-            let depth = writer.write_depth(&key, k, 0, &fit_depth(&step.depth, camera))?;
-            let path = writer.write_frame(&key, k, 0, &fit_to_camera(step.rgb, camera))?;
-            Ok((path, depth, labels.occupied))
-        })
-        .collect::<Result<Vec<_>, InternNavError>>()?;
-    let mut steps = Vec::with_capacity(written.len());
-    for (k, (path, depth, occupied)) in written.into_iter().enumerate() {
-        let pose = poses[k];
-        let trajectory = Trajectory::from_world_path(&pose, &poses[k..], config.spacing, config.waypoints)
-            .map_err(|e| fail(format!("step {k}: {e}")))?;
-        steps.push(StepRecord {
-            time: times[k],
-            pose,
-            frames: vec![path],
-            depth: vec![depth],
-            trajectory,
-            occupancy: Some(writer.add_occupancy(&occupied)?),
-            pedestrians: Vec::new(),
-        });
-    }
+    let output = StepOutput {
+        camera,
+        waypoints: config.waypoints,
+        spacing: config.spacing,
+        labels: Some(DepthLabels {
+            source_camera: &source_camera,
+            grid: &config.grid,
+            config: &config.occupancy,
+        }),
+    };
+    let steps = write_steps(writer, &key, episode.steps, &output).map_err(|e| match e {
+        StepError::Dataset(e) => InternNavError::Dataset(e),
+        StepError::Step(message) => fail(message),
+    })?;
     summary.frames += steps.len();
     let walk = VlnWalk {
         key: &key,

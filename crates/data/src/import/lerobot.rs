@@ -8,16 +8,24 @@
 //! SRC/meta/episodes.jsonl   v2.x: {"episode_index": 0, "tasks": ["Go to the kitchen."], "length": 120}
 //! SRC/meta/episodes/*/*.parquet  v3.0: episode_index, tasks, length, data/chunk_index, data/file_index
 //! SRC/data/...parquet       one row per frame: the features, timestamp, frame_index, episode_index, ...
+//! SRC/videos/...mp4         a video feature's frames (video_path: v2.x one file per episode,
+//!                           "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4";
+//!                           v3.0 many episodes to a file, each from its episode table's
+//!                           videos/{key}/from_timestamp on)
 //! ```
 //!
 //! The mapping ([`LeRobotMapping`]) names the camera (an `image` feature: PNG or JPEG bytes in the
-//! table, as LeRobot writes them), the pose (a float feature: `[x, y, yaw]`, `[x, y, z, qx, qy,
+//! table, as LeRobot writes them; or a `video` feature: AV1 or H.264 in MP4, decoded by
+//! [`video`](super::video), each row's frame the one shown at its `timestamp` as LeRobot's loader
+//! picks it), the pose (a float feature: `[x, y, yaw]`, `[x, y, z, qx, qy,
 //! qz, qw]` or a row-major `[4, 4]` robot-to-world matrix, REP-103), the camera's intrinsics
 //! (a field of view) and mount; the instruction is the episode's task. What is derived: the
 //! labels, resampled from the poses that follow each frame as the generator's are; frames resized
-//! to the configured camera. What is lost: every other feature; there is no depth, so no
-//! occupancy (the steps are unannotated). Not read yet: `video` features (a clear error names the
-//! feature and its codec).
+//! to the configured camera. The mapping may name a depth feature (float metres `[H, W]`, or an
+//! `image` feature of 16-bit PNGs, millimetres by default) seen with the camera: then each step
+//! gets its depth and occupancy labels through the paper's real-world pipeline
+//! ([`depth_to_occupancy`](crate::realworld::depth_to_occupancy)), and is annotated. What is lost:
+//! every other feature. A video of another codec is an error naming the feature and the codec.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -26,16 +34,17 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::table::{Table, TableError};
+use super::video::{Codec, VideoFile};
 use super::{
-    ImportSummary, Splits, VlnWalk, add_vln_episodes, fit_to_camera, read_episode_lines, resized_camera,
-    validate_output,
+    DepthLabels, ImportSummary, SourceStep, Splits, StepError, StepOutput, VlnWalk, add_vln_episodes,
+    read_episode_lines, resized_camera, validate_output, write_steps,
 };
 use crate::camera::{CameraMount, CameraSpec};
 use crate::config::{Invalid, Validate, require_positive_all};
-use crate::dataset::{DatasetError, DatasetSpec, DatasetWriter, Generator, StepRecord};
+use crate::dataset::{DatasetError, DatasetSpec, DatasetWriter, Generator};
 use crate::grid::GridSpec;
 use crate::pose::Pose2;
-use crate::trajectory::Trajectory;
+use crate::realworld::{DepthImage, DepthOccupancyConfig};
 
 /// How a pose feature lays out the robot's pose.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -103,8 +112,17 @@ pub struct LeRobotMapping {
     pub scene: Option<String>,
     /// The split of every episode.
     pub split: String,
-    /// The occupancy grid the manifest declares (no step has a label).
+    /// A depth feature seen with the camera (the same size and field of view): a float feature
+    /// of `[H, W]` values, or an `image` feature of 16-bit grey PNGs. Without one, no step has
+    /// an occupancy label.
+    pub depth: Option<String>,
+    /// Metres per stored depth value: 1 for a float feature and 0.001 (millimetres) for PNGs when
+    /// not given. 0 and non-finite values are no return.
+    pub depth_scale: Option<f64>,
+    /// The occupancy grid the labels are made on (a training config's `vqvae.model` must match).
     pub grid: GridSpec,
+    /// The depth-to-occupancy pipeline's parameters.
+    pub occupancy: DepthOccupancyConfig,
 }
 
 impl Default for LeRobotMapping {
@@ -123,7 +141,20 @@ impl Default for LeRobotMapping {
             spacing: 0.25,
             scene: None,
             split: "train".into(),
+            depth: None,
+            depth_scale: None,
             grid: GridSpec::default(),
+            occupancy: DepthOccupancyConfig::default(),
+        }
+    }
+}
+
+impl LeRobotMapping {
+    fn mount(&self) -> CameraMount {
+        CameraMount {
+            z: self.camera_height,
+            pitch: self.camera_pitch_degrees.to_radians(),
+            ..CameraMount::default()
         }
     }
 }
@@ -134,6 +165,7 @@ impl Validate for LeRobotMapping {
             ("hfov_degrees", self.hfov_degrees),
             ("camera_height", self.camera_height),
             ("spacing", self.spacing),
+            ("depth_scale", self.depth_scale.unwrap_or(1.0)),
         ])?;
         if !(-90.0..90.0).contains(&self.camera_pitch_degrees) {
             return Err(Invalid::new(
@@ -164,7 +196,13 @@ struct Info {
     #[serde(default = "default_chunk")]
     chunks_size: i64,
     data_path: String,
+    #[serde(default)]
+    video_path: Option<String>,
 }
+
+/// How far a frame's presentation time may be from its row's `timestamp` (seconds): LeRobot's
+/// default `tolerance_s`.
+pub const VIDEO_TOLERANCE_S: f64 = 1e-4;
 
 fn default_chunk() -> i64 {
     1000
@@ -175,8 +213,9 @@ struct Feature {
     dtype: String,
     #[serde(default)]
     shape: Vec<usize>,
-    #[serde(default)]
-    info: Option<serde_json::Value>,
+    /// The rest: a video feature's `info` (or v3.0's `video_info`) names its codec.
+    #[serde(flatten)]
+    extra: BTreeMap<String, serde_json::Value>,
 }
 
 /// One episode to read: its tasks and where its rows are.
@@ -186,32 +225,43 @@ struct EpisodeRef {
     length: usize,
     /// The table holding its rows, relative to the dataset.
     table: String,
+    /// The camera's video file, relative to the dataset, and the episode's first time in it
+    /// (seconds), when the camera is a video feature.
+    video: Option<(String, f64)>,
 }
 
 /// The episodes of a v2.x dataset: `meta/episodes.jsonl`, a table each.
-fn episodes_v2(src: &Path, info: &Info) -> Result<Vec<EpisodeRef>, LeRobotError> {
+fn episodes_v2(src: &Path, info: &Info, video_key: Option<&str>) -> Result<Vec<EpisodeRef>, LeRobotError> {
     let path = src.join("meta").join("episodes.jsonl");
     let lines =
         read_episode_lines(&path).map_err(|message| LeRobotError::File { path: path.clone(), message })?;
     let mut out = Vec::new();
     for line in lines {
         let fail = |message: String| LeRobotError::File { path: path.clone(), message };
-        let table = fill_template(
-            &info.data_path,
-            &[
-                ("episode_chunk", line.episode_index / info.chunks_size.max(1)),
-                ("episode_index", line.episode_index),
-            ],
-        )
-        .map_err(|e| fail(format!("meta/info.json: `data_path`: {e}")))?;
-        out.push(EpisodeRef { episode: line.episode_index, tasks: line.tasks, length: line.length, table });
+        let values = [
+            ("episode_chunk", line.episode_index / info.chunks_size.max(1)),
+            ("episode_index", line.episode_index),
+        ];
+        let table = fill_template(&info.data_path, &values)
+            .map_err(|e| fail(format!("meta/info.json: `data_path`: {e}")))?;
+        let video = match video_key {
+            Some(key) => Some((video_file(info, key, &values).map_err(fail)?, 0.0)),
+            None => None,
+        };
+        out.push(EpisodeRef {
+            episode: line.episode_index,
+            tasks: line.tasks,
+            length: line.length,
+            table,
+            video,
+        });
     }
     Ok(out)
 }
 
 /// The episodes of a v3.0 dataset: the tables under `meta/episodes/` (`episode_index`, `tasks`,
 /// `length`, `data/chunk_index`, `data/file_index`), many episodes to a data file.
-fn episodes_v3(src: &Path, info: &Info) -> Result<Vec<EpisodeRef>, LeRobotError> {
+fn episodes_v3(src: &Path, info: &Info, video_key: Option<&str>) -> Result<Vec<EpisodeRef>, LeRobotError> {
     let dir = src.join("meta").join("episodes");
     let mut files = Vec::new();
     let mut stack = vec![dir.clone()];
@@ -245,16 +295,38 @@ fn episodes_v3(src: &Path, info: &Info) -> Result<Vec<EpisodeRef>, LeRobotError>
                     path: file.clone(),
                     message: format!("meta/info.json: `data_path`: {e}"),
                 })?;
+            let video = match video_key {
+                Some(key) => {
+                    let column = |name: &str| format!("videos/{key}/{name}");
+                    let values = [
+                        ("chunk_index", table.int(row, &column("chunk_index")).map_err(error)?),
+                        ("file_index", table.int(row, &column("file_index")).map_err(error)?),
+                    ];
+                    let path = video_file(info, key, &values)
+                        .map_err(|message| LeRobotError::File { path: file.clone(), message })?;
+                    Some((path, table.number(row, &column("from_timestamp")).map_err(error)?))
+                }
+                None => None,
+            };
             out.push(EpisodeRef {
                 episode,
                 tasks: table.strings(row, "tasks").map_err(error)?,
                 length: usize::try_from(table.int(row, "length").map_err(error)?).unwrap_or(0),
                 table: data,
+                video,
             });
         }
     }
     out.sort_by_key(|e| e.episode);
     Ok(out)
+}
+
+/// The video file of feature `key` from `info.json`'s `video_path` and the episode's `values`.
+fn video_file(info: &Info, key: &str, values: &[(&str, i64)]) -> Result<String, String> {
+    let template =
+        info.video_path.as_deref().ok_or("meta/info.json has no `video_path` for the video feature")?;
+    fill_template(&template.replace("{video_key}", key), values)
+        .map_err(|e| format!("meta/info.json: `video_path`: {e}"))
 }
 
 /// `template` with `{name}` and `{name:0Nd}` replaced by `values`' integers.
@@ -284,9 +356,26 @@ pub fn fill_template(template: &str, values: &[(&str, i64)]) -> Result<String, S
     Ok(out)
 }
 
+/// How a depth feature stores its values.
+#[derive(Debug, Clone, Copy)]
+enum DepthLayout {
+    /// `width · height` floats a row.
+    Floats { width: usize, height: usize },
+    /// A 16-bit grey PNG a row.
+    Png,
+}
+
+/// Where the mapped features' frames come from.
+struct Sources {
+    /// The camera is a video feature.
+    video: bool,
+    depth: Option<DepthLayout>,
+}
+
 /// Checks `info.json` against the mapping: a version this importer reads, the camera an image
-/// feature, the pose a float feature of enough values.
-fn check_info(info: &Info, mapping: &LeRobotMapping, path: &Path) -> Result<(), LeRobotError> {
+/// feature or a video of a codec [`video`](super::video) decodes, the pose a float feature of
+/// enough values, the depth a float image or an image feature.
+fn check_info(info: &Info, mapping: &LeRobotMapping, path: &Path) -> Result<Sources, LeRobotError> {
     let fail = |message: String| LeRobotError::File { path: path.to_owned(), message };
     if !["v2.0", "v2.1", "v3.0"].contains(&info.codebase_version.as_str()) {
         return Err(fail(format!(
@@ -304,24 +393,25 @@ fn check_info(info: &Info, mapping: &LeRobotMapping, path: &Path) -> Result<(), 
         })
     };
     let camera = feature(&mapping.camera, "camera")?;
-    match camera.dtype.as_str() {
-        "image" => {}
+    let video = match camera.dtype.as_str() {
+        "image" => false,
         "video" => {
-            let codec = camera
-                .info
-                .as_ref()
-                .and_then(|i| i.get("video.codec"))
-                .and_then(|c| c.as_str())
+            // LeRobot v2.x keeps the codec in the feature's `info`, v3.0 in its `video_info` too.
+            let codec = ["info", "video_info"]
+                .iter()
+                .find_map(|k| camera.extra.get(*k)?.get("video.codec")?.as_str())
                 .unwrap_or("unknown");
+            Codec::of_name(codec)
+                .map_err(|e| fail(format!("feature `{}` is a video of {e}", mapping.camera)))?;
+            true
+        }
+        other => {
             return Err(fail(format!(
-                "feature `{}` is a video (codec {codec}); video features are not decoded yet, only `image` ones",
+                "feature `{}` has dtype {other:?}; expected an image or a video",
                 mapping.camera
             )));
         }
-        other => {
-            return Err(fail(format!("feature `{}` has dtype {other:?}; expected an image", mapping.camera)));
-        }
-    }
+    };
     let pose = feature(&mapping.pose, "pose")?;
     let values: usize = pose.shape.iter().product();
     if !pose.dtype.starts_with("float") || values < mapping.pose_offset + mapping.pose_format.len() {
@@ -334,16 +424,34 @@ fn check_info(info: &Info, mapping: &LeRobotMapping, path: &Path) -> Result<(), 
             mapping.pose_offset
         )));
     }
-    Ok(())
+    let depth = match &mapping.depth {
+        None => None,
+        Some(name) => {
+            let depth = feature(name, "depth")?;
+            Some(match (depth.dtype.as_str(), depth.shape.as_slice()) {
+                ("image", _) => DepthLayout::Png,
+                (dtype, &[height, width] | &[height, width, 1] | &[1, height, width])
+                    if dtype.starts_with("float") =>
+                {
+                    DepthLayout::Floats { width, height }
+                }
+                (dtype, shape) => {
+                    return Err(fail(format!(
+                        "feature `{name}` is {dtype} of shape {shape:?}; the mapping's `depth` must be an image \
+                         feature (16-bit PNG) or floats of shape [height, width]"
+                    )));
+                }
+            })
+        }
+    };
+    Ok(Sources { video, depth })
 }
 
 /// One episode read and checked, its frames decoded.
 struct Loaded {
     episode: i64,
     instruction: String,
-    times: Vec<f64>,
-    poses: Vec<Pose2>,
-    frames: Vec<image::RgbImage>,
+    steps: Vec<SourceStep>,
 }
 
 /// A data table, read once, and its rows by `episode_index` (a v3.0 file holds many episodes;
@@ -384,8 +492,9 @@ fn load(
     tables: &mut Tables,
     episode: EpisodeRef,
     mapping: &LeRobotMapping,
+    depth_layout: Option<DepthLayout>,
 ) -> Result<Loaded, LeRobotError> {
-    let EpisodeRef { episode, tasks, length, table } = episode;
+    let EpisodeRef { episode, tasks, length, table, video } = episode;
     let fail = |message: String| LeRobotError::Episode { episode, message };
     let table_error = |e: TableError| fail(e.to_string());
     let instruction = tasks.first().map(|t| t.trim().to_owned()).filter(|t| !t.is_empty());
@@ -424,22 +533,15 @@ fn load(
         poses.push(mapping.pose_format.pose(part).map_err(bad)?);
         times.push(table.number(row, "timestamp").map_err(table_error)?);
     }
-    let decoded: Vec<Result<image::RgbImage, LeRobotError>> = rows
-        .par_iter()
-        .map(|&row| {
-            let bytes = table.bytes(row, &mapping.camera, Some("bytes")).map_err(table_error)?;
-            let image = image::load_from_memory(bytes).map_err(|e| {
-                table_error(TableError::Value {
-                    path: table.path().to_owned(),
-                    row,
-                    column: mapping.camera.clone(),
-                    message: format!("not a decodable image: {e}"),
-                })
-            })?;
-            Ok(image.into_rgb8())
-        })
-        .collect();
-    let frames = decoded.into_iter().collect::<Result<Vec<_>, _>>()?;
+    let frames = match video {
+        Some((path, from)) => {
+            let times: Vec<f64> = times.iter().map(|t| from + t).collect();
+            VideoFile::open(&src.join(path))
+                .and_then(|mut v| v.frames_at(&times, VIDEO_TOLERANCE_S))
+                .map_err(|e| fail(format!("feature `{}`: {e}", mapping.camera)))?
+        }
+        None => image_frames(table, &rows, mapping).map_err(table_error)?,
+    };
     if let Some(k) = frames.iter().position(|f| f.dimensions() != frames[0].dimensions()) {
         return Err(fail(format!(
             "frame {k} is {:?}; frame 0 is {:?}",
@@ -447,7 +549,109 @@ fn load(
             frames[0].dimensions()
         )));
     }
-    Ok(Loaded { episode, instruction, times, poses, frames })
+    let mut depth: Vec<Option<DepthImage>> = match (&mapping.depth, depth_layout) {
+        (Some(name), Some(layout)) => {
+            let scale = mapping.depth_scale.unwrap_or(match layout {
+                DepthLayout::Floats { .. } => 1.0,
+                DepthLayout::Png => 0.001,
+            });
+            let images = depth_images(table, &rows, name, layout, scale).map_err(table_error)?;
+            if let Some(k) =
+                images.iter().position(|d| (d.width, d.height) != (frames[0].width(), frames[0].height()))
+            {
+                return Err(fail(format!(
+                    "row {}: depth `{name}` is {}x{}; the colour frame is {}x{}",
+                    rows[k],
+                    images[k].width,
+                    images[k].height,
+                    frames[0].width(),
+                    frames[0].height()
+                )));
+            }
+            images.into_iter().map(Some).collect()
+        }
+        _ => Vec::new(),
+    };
+    depth.resize_with(frames.len(), || None);
+    let steps = frames
+        .into_iter()
+        .zip(depth)
+        .enumerate()
+        .map(|(k, (rgb, depth))| SourceStep { time: times[k] - times[0], pose: poses[k], rgb, depth })
+        .collect();
+    Ok(Loaded { episode, instruction, steps })
+}
+
+/// The depth of `rows` from feature `name`, in metres (`scale` metres per stored value; 0 and
+/// non-finite values are no return, `+∞`).
+fn depth_images(
+    table: &Table,
+    rows: &[usize],
+    name: &str,
+    layout: DepthLayout,
+    scale: f64,
+) -> Result<Vec<DepthImage>, TableError> {
+    rows.par_iter()
+        .map(|&row| {
+            let bad = |message: String| TableError::Value {
+                path: table.path().to_owned(),
+                row,
+                column: name.to_owned(),
+                message,
+            };
+            let (width, height, values): (usize, usize, Vec<f64>) = match layout {
+                DepthLayout::Floats { width, height } => {
+                    let values = table.numbers(row, name)?;
+                    if values.len() != width * height {
+                        return Err(bad(format!("{} values; expected {height} × {width}", values.len())));
+                    }
+                    (width, height, values)
+                }
+                DepthLayout::Png => {
+                    let image = image::load_from_memory(table.bytes(row, name, Some("bytes"))?)
+                        .map_err(|e| bad(format!("not a decodable image: {e}")))?;
+                    let image::DynamicImage::ImageLuma16(grey) = image else {
+                        return Err(bad("expected a 16-bit grey PNG".into()));
+                    };
+                    let (w, h) = (grey.width() as usize, grey.height() as usize);
+                    (w, h, grey.into_raw().into_iter().map(f64::from).collect())
+                }
+            };
+            if let Some(i) = values.iter().position(|&v| v < 0.0) {
+                return Err(bad(format!(
+                    "pixel ({}, {}) is {}; depth must be ≥ 0",
+                    i % width,
+                    i / width,
+                    values[i]
+                )));
+            }
+            let depth = values
+                .into_iter()
+                .map(|v| if v > 0.0 && v.is_finite() { (v * scale) as f32 } else { f32::INFINITY })
+                .collect();
+            Ok(DepthImage { width: width as u32, height: height as u32, depth })
+        })
+        .collect()
+}
+
+/// The frames of an `image` feature: PNG or JPEG bytes in the table's rows.
+fn image_frames(
+    table: &Table,
+    rows: &[usize],
+    mapping: &LeRobotMapping,
+) -> Result<Vec<image::RgbImage>, TableError> {
+    rows.par_iter()
+        .map(|&row| {
+            let bytes = table.bytes(row, &mapping.camera, Some("bytes"))?;
+            let image = image::load_from_memory(bytes).map_err(|e| TableError::Value {
+                path: table.path().to_owned(),
+                row,
+                column: mapping.camera.clone(),
+                message: format!("not a decodable image: {e}"),
+            })?;
+            Ok(image.into_rgb8())
+        })
+        .collect()
 }
 
 fn create(
@@ -455,15 +659,15 @@ fn create(
     mapping: &LeRobotMapping,
     source: [u32; 2],
 ) -> Result<(DatasetWriter, CameraSpec), LeRobotError> {
-    let mount = CameraMount {
-        z: mapping.camera_height,
-        pitch: mapping.camera_pitch_degrees.to_radians(),
-        ..CameraMount::default()
-    };
-    let camera =
-        resized_camera("front", mapping.hfov_degrees, source, [mapping.width, mapping.height], mount);
+    let camera = resized_camera(
+        "front",
+        mapping.hfov_degrees,
+        source,
+        [mapping.width, mapping.height],
+        mapping.mount(),
+    );
     let spec = DatasetSpec {
-        generator: Generator { name: "span-nav data import lerobot".into(), seed: 0 },
+        generator: Generator { name: "span-nav data import lerobot".into(), seed: mapping.occupancy.seed },
         grid: mapping.grid,
         cameras: vec![camera.clone()],
         trajectory_waypoints: mapping.waypoints,
@@ -471,6 +675,12 @@ fn create(
         samples_per_shard: 4096,
     };
     Ok((DatasetWriter::create(out, spec)?, camera))
+}
+
+/// The camera the source's depth was seen with, for back-projection: `source` pixels across the
+/// mapping's field of view, on its mount.
+fn source_camera(mapping: &LeRobotMapping, source: (u32, u32)) -> CameraSpec {
+    CameraSpec::from_hfov("source", source.0, source.1, mapping.hfov_degrees.to_radians(), mapping.mount())
 }
 
 /// Imports the LeRobot dataset in `src` into a new dataset at `out` through `mapping`. A bad
@@ -494,9 +704,13 @@ pub fn import(
         path: info_path.clone(),
         message: format!("not a LeRobot info.json: {e}"),
     })?;
-    check_info(&info, mapping, &info_path)?;
-    let episodes =
-        if info.codebase_version == "v3.0" { episodes_v3(src, &info)? } else { episodes_v2(src, &info)? };
+    let sources = check_info(&info, mapping, &info_path)?;
+    let video_key = sources.video.then_some(mapping.camera.as_str());
+    let episodes = if info.codebase_version == "v3.0" {
+        episodes_v3(src, &info, video_key)?
+    } else {
+        episodes_v2(src, &info, video_key)?
+    };
     let scene = mapping.scene.clone().unwrap_or_else(|| {
         src.canonicalize()
             .ok()
@@ -507,12 +721,12 @@ pub fn import(
     let mut tables = Tables::new();
     let mut output: Option<(DatasetWriter, CameraSpec, (u32, u32))> = None;
     for reference in episodes {
-        let loaded = load(src, &mut tables, reference, mapping).and_then(|l| match &output {
-            Some((_, _, size)) if *size != l.frames[0].dimensions() => Err(LeRobotError::Episode {
+        let loaded = load(src, &mut tables, reference, mapping, sources.depth).and_then(|l| match &output {
+            Some((_, _, size)) if *size != l.steps[0].rgb.dimensions() => Err(LeRobotError::Episode {
                 episode: l.episode,
                 message: format!(
                     "frames are {:?}; the dataset's first were {size:?}",
-                    l.frames[0].dimensions()
+                    l.steps[0].rgb.dimensions()
                 ),
             }),
             _ => Ok(l),
@@ -525,41 +739,28 @@ pub fn import(
             }
             Err(e) => return Err(e),
         };
-        let (writer, camera, _) = match &mut output {
+        let (writer, camera, size) = match &mut output {
             Some(output) => output,
             None => {
-                let size = episode.frames[0].dimensions();
+                let size = episode.steps[0].rgb.dimensions();
                 let (writer, camera) = create(out, mapping, [size.0, size.1])?;
                 output.insert((writer, camera, size))
             }
         };
+        let source = source_camera(mapping, *size);
         let key = format!("{scene}-{:06}", episode.episode);
-        let paths = episode
-            .frames
-            .into_par_iter()
-            .enumerate()
-            .map(|(k, frame)| writer.write_frame(&key, k, 0, &fit_to_camera(frame, camera)))
-            .collect::<Result<Vec<_>, _>>()?;
-        summary.frames += paths.len();
-        let mut steps = Vec::with_capacity(paths.len());
-        for (k, path) in paths.into_iter().enumerate() {
-            let pose = episode.poses[k];
-            let trajectory =
-                Trajectory::from_world_path(&pose, &episode.poses[k..], mapping.spacing, mapping.waypoints)
-                    .map_err(|e| LeRobotError::Episode {
-                    episode: episode.episode,
-                    message: format!("step {k}: {e}"),
-                })?;
-            steps.push(StepRecord {
-                time: episode.times[k] - episode.times[0],
-                pose,
-                frames: vec![path],
-                depth: Vec::new(),
-                trajectory,
-                occupancy: None,
-                pedestrians: Vec::new(),
-            });
-        }
+        let labels = DepthLabels { source_camera: &source, grid: &mapping.grid, config: &mapping.occupancy };
+        let output = StepOutput {
+            camera,
+            waypoints: mapping.waypoints,
+            spacing: mapping.spacing,
+            labels: mapping.depth.is_some().then_some(labels),
+        };
+        let steps = write_steps(writer, &key, episode.steps, &output).map_err(|e| match e {
+            StepError::Dataset(e) => LeRobotError::Dataset(e),
+            StepError::Step(message) => LeRobotError::Episode { episode: episode.episode, message },
+        })?;
+        summary.frames += steps.len();
         let instructions = [episode.instruction];
         let walk = VlnWalk { key: &key, scene: &scene, instructions: &instructions, first_only: true, steps };
         add_vln_episodes(writer, walk, Splits { split: &mapping.split, val_scenes: &[] }, &mut summary)?;

@@ -5,8 +5,9 @@
 //!
 //! * [`internnav`]: InternData-N1 in InternNav's per-scene LeRobot v2.1 layout (parquet tables,
 //!   frame and depth files), poses from the camera's, occupancy labels from depth.
-//! * [`lerobot`]: a generic LeRobot dataset (v2.0 / v2.1, image features) through a TOML
-//!   mapping of its features.
+//! * [`lerobot`]: a generic LeRobot dataset (v2.0, v2.1, v3.0; image or video features, and
+//!   depth) through a TOML mapping of its features.
+//! * [`video`]: MP4 files of AV1 or H.264, decoded without FFmpeg.
 //! * [`streamvln`]: StreamVLN / NaVILA-style trajectories (`annotations.json` and frame folders),
 //!   poses integrated from the discrete actions.
 
@@ -14,17 +15,22 @@ pub mod internnav;
 pub mod lerobot;
 pub mod streamvln;
 pub mod table;
+pub mod video;
 
 use std::fmt;
 use std::path::Path;
 
 use image::RgbImage;
 use image::imageops::{FilterType, resize};
+use rayon::prelude::*;
 
 use crate::camera::{CameraMount, CameraSpec};
 use crate::config::{Invalid, Validate, require_counts};
 use crate::dataset::{DatasetError, DatasetWriter, EpisodeRecord, StepRecord, TaskKind};
 use crate::grid::GridSpec;
+use crate::pose::Pose2;
+use crate::realworld::{DepthFrame, DepthImage, DepthOccupancyConfig, depth_to_occupancy};
+use crate::trajectory::Trajectory;
 
 /// What an import wrote and what it left out.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -76,6 +82,108 @@ pub fn fit_to_camera(image: RgbImage, camera: &CameraSpec) -> RgbImage {
     } else {
         resize(&image, camera.width, camera.height, FilterType::Triangle)
     }
+}
+
+/// `depth` resized to `camera` (nearest neighbour, so no depth is made up between surfaces).
+fn fit_depth(depth: &DepthImage, camera: &CameraSpec) -> Vec<f32> {
+    if (depth.width, depth.height) == (camera.width, camera.height) {
+        return depth.depth.clone();
+    }
+    let grey =
+        image::ImageBuffer::<image::Luma<f32>, &[f32]>::from_raw(depth.width, depth.height, &depth.depth[..])
+            .expect("a depth image holds width · height values");
+    resize(&grey, camera.width, camera.height, FilterType::Nearest).into_raw()
+}
+
+/// One step of a source walk, read and checked.
+pub struct SourceStep {
+    /// Seconds from the walk's first step.
+    pub time: f64,
+    /// The robot's pose (REP-103, metres and radians).
+    pub pose: Pose2,
+    pub rgb: RgbImage,
+    /// The depth (metres) seen with `rgb`, where the source has it.
+    pub depth: Option<DepthImage>,
+}
+
+/// How a walk's steps are written: the dataset's camera, the labels' `M` waypoints `spacing`
+/// metres apart, and where depth becomes occupancy labels.
+pub struct StepOutput<'a> {
+    pub camera: &'a CameraSpec,
+    pub waypoints: usize,
+    pub spacing: f64,
+    pub labels: Option<DepthLabels<'a>>,
+}
+
+/// The depth-to-occupancy labelling of a source: the camera its depth was seen with, the grid
+/// and the pipeline's parameters.
+pub struct DepthLabels<'a> {
+    pub source_camera: &'a CameraSpec,
+    pub grid: &'a GridSpec,
+    pub config: &'a DepthOccupancyConfig,
+}
+
+/// Why a walk's steps were not written.
+#[derive(Debug, thiserror::Error)]
+pub enum StepError {
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    /// A step that cannot be labelled: the message names it.
+    #[error("{0}")]
+    Step(String),
+}
+
+/// Writes `steps` under `key`: each frame resized to the output's camera and, where a step has
+/// depth, the depth (nearest neighbour) and its occupancy labels (`depth_to_occupancy` of that
+/// frame alone), in parallel. Returns the step records, each labelled with the trajectory
+/// resampled from the poses that follow it.
+pub fn write_steps(
+    writer: &mut DatasetWriter,
+    key: &str,
+    steps: Vec<SourceStep>,
+    output: &StepOutput,
+) -> Result<Vec<StepRecord>, StepError> {
+    let poses: Vec<Pose2> = steps.iter().map(|s| s.pose).collect();
+    let times: Vec<f64> = steps.iter().map(|s| s.time).collect();
+    let shared: &DatasetWriter = writer;
+    let written = steps
+        .into_par_iter()
+        .enumerate()
+        .map(|(k, step)| {
+            let depth = match (&step.depth, &output.labels) {
+                (Some(depth), Some(labels)) => {
+                    let frame = DepthFrame { image: depth, camera: labels.source_camera, pose: step.pose };
+                    let occupancy = depth_to_occupancy(&[frame], labels.grid, labels.config)
+                        .map_err(|e| StepError::Step(format!("frame {k}: depth to occupancy: {e}")))?;
+                    let path = shared.write_depth(key, k, 0, &fit_depth(depth, output.camera))?;
+                    Some((path, occupancy.occupied))
+                }
+                _ => None,
+            };
+            let frame = shared.write_frame(key, k, 0, &fit_to_camera(step.rgb, output.camera))?;
+            Ok((frame, depth))
+        })
+        .collect::<Result<Vec<_>, StepError>>()?;
+    let mut records = Vec::with_capacity(written.len());
+    for (k, (frame, depth)) in written.into_iter().enumerate() {
+        let pose = poses[k];
+        let trajectory = Trajectory::from_world_path(&pose, &poses[k..], output.spacing, output.waypoints)
+            .map_err(|e| StepError::Step(format!("step {k}: {e}")))?;
+        let (depth, occupancy) = match depth {
+            Some((path, occupied)) => (vec![path], Some(writer.add_occupancy(&occupied)?)),
+            None => (Vec::new(), None),
+        };
+        records.push(StepRecord {
+            time: times[k],
+            pose,
+            frames: vec![frame],
+            depth,
+            trajectory,
+            occupancy,
+            pedestrians: Vec::new(),
+        });
+    }
+    Ok(records)
 }
 
 /// The camera `name` of a source camera with `hfov_degrees` across `source` pixels (`[width,

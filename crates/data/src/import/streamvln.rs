@@ -30,14 +30,14 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::{
-    ImportSummary, Splits, VlnWalk, add_vln_episodes, fit_to_camera, resized_camera, validate_output,
+    ImportSummary, SourceStep, Splits, StepError, StepOutput, VlnWalk, add_vln_episodes, resized_camera,
+    validate_output, write_steps,
 };
 use crate::camera::{CameraMount, CameraSpec};
 use crate::config::{Invalid, Validate, require_positive_all};
-use crate::dataset::{DatasetError, DatasetSpec, DatasetWriter, Generator, PoseSource, StepRecord};
+use crate::dataset::{DatasetError, DatasetSpec, DatasetWriter, Generator, PoseSource};
 use crate::grid::GridSpec;
 use crate::pose::Pose2;
-use crate::trajectory::Trajectory;
 
 /// How a StreamVLN dataset becomes format v2 (`data import streamvln --config FILE`, TOML).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -336,34 +336,21 @@ fn write_walk(
     out: &Path,
     summary: &mut ImportSummary,
 ) -> Result<(), StreamVlnError> {
-    // Resized and encoded in parallel (the writer takes frames from several threads).
-    let paths = walk
+    let steps = walk
         .frames
-        .into_par_iter()
+        .into_iter()
+        .zip(&walk.poses)
         .enumerate()
-        .map(|(k, frame)| writer.write_frame(&walk.name, k, 0, &fit_to_camera(frame, camera)))
-        .collect::<Result<Vec<_>, _>>()?;
-    summary.frames += paths.len();
-    let mut steps = Vec::with_capacity(paths.len());
-    for (k, path) in paths.into_iter().enumerate() {
-        let pose = walk.poses[k];
-        let trajectory =
-            Trajectory::from_world_path(&pose, &walk.poses[k..], config.spacing, config.waypoints).map_err(
-                |e| StreamVlnError::File {
-                    path: out.to_owned(),
-                    message: format!("{}: step {k}: {e}", walk.name),
-                },
-            )?;
-        steps.push(StepRecord {
-            time: k as f64,
-            pose,
-            frames: vec![path],
-            depth: Vec::new(),
-            trajectory,
-            occupancy: None,
-            pedestrians: Vec::new(),
-        });
-    }
+        .map(|(k, (rgb, &pose))| SourceStep { time: k as f64, pose, rgb, depth: None })
+        .collect();
+    let output = StepOutput { camera, waypoints: config.waypoints, spacing: config.spacing, labels: None };
+    let steps = write_steps(writer, &walk.name, steps, &output).map_err(|e| match e {
+        StepError::Dataset(e) => StreamVlnError::Dataset(e),
+        StepError::Step(message) => {
+            StreamVlnError::File { path: out.to_owned(), message: format!("{}: {message}", walk.name) }
+        }
+    })?;
+    summary.frames += steps.len();
     let walk = VlnWalk {
         key: &walk.name,
         scene: &walk.scene,
