@@ -8,6 +8,9 @@ tests/fixtures/lerobot-v2.1-video/ (the camera as a video feature), and in one w
 `pip install "lerobot==0.4.2"` (v3.0) tests/fixtures/lerobot-v3.0/, lerobot-v3.0-video/ (AV1)
 lerobot-v3.0-h264/ and lerobot-v3.0-depth/ (a float depth feature); each with `expected.json`. `... video-frames` (with PyAV, which both
 environments have) then writes each video fixture's `frames.json`: the frames FFmpeg decodes.
+`... video-clip` (lerobot 0.4.2) writes tests/fixtures/video/h264-motion.mp4, a moving pattern.
+`... bench-video OUT [libsvtav1|h264]` writes a 640 × 480 video dataset outside the repository,
+for timing `data import lerobot` (docs/real-world-data.md).
 
 tests/fixtures/internnav/: a tiny InternData-N1 scene as InternNav's data is laid out,
 written by pyarrow (the parquet writer the dataset's own tools use), PIL (JPEG frames, 16-bit
@@ -228,6 +231,56 @@ def lerobot():
         print(f"wrote {root}: {size} bytes")
 
 
+def video_clip():
+    """tests/fixtures/video/h264-motion.mp4: 20 frames of a pattern moving across 64 × 48, encoded
+    by LeRobot's own `encode_video_frames` with `vcodec="h264"` (libx264, a keyframe every 2
+    frames): P-frames that OpenH264 holds back, which the walks' still frames do not have."""
+    import tempfile
+
+    from lerobot.datasets.video_utils import encode_video_frames
+
+    out = ROOT.parent / "video"
+    out.mkdir(exist_ok=True)
+    with tempfile.TemporaryDirectory() as frames:
+        for k in range(20):
+            yy, xx = np.mgrid[0:48, 0:64]
+            image = np.stack([(xx + 7 * k) % 256, (yy + 5 * k) % 256, ((xx + yy) // 4) % 256], -1).astype(np.uint8)
+            Image.fromarray(image).save(pathlib.Path(frames) / f"frame-{k:06d}.png")
+        encode_video_frames(frames, out / "h264-motion.mp4", 10, vcodec="h264", overwrite=True)
+    print(f"wrote {out / 'h264-motion.mp4'}")
+
+
+def bench_video(out, vcodec):
+    """A LeRobot v3.0 dataset for timing video imports, not a fixture: 4 episodes of 50 frames at
+    640 × 480 (a moving pattern with noise), the camera a video feature of `vcodec` (libsvtav1,
+    LeRobot's default, or h264), written by lerobot 0.4.2 to `out`."""
+    import functools
+    import shutil
+
+    from lerobot.datasets import lerobot_dataset
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = pathlib.Path(out)
+    shutil.rmtree(root, ignore_errors=True)
+    lerobot_dataset.encode_video_frames = functools.partial(lerobot_dataset.encode_video_frames, vcodec=vcodec)
+    features = {
+        "observation.images.front": {"dtype": "video", "shape": (480, 640, 3), "names": ["height", "width", "channels"]},
+        "observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "yaw"]},
+    }
+    ds = LeRobotDataset.create("span-nav/bench", fps=10, features=features, root=root, use_videos=True)
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:480, 0:640]
+    for e in range(4):
+        for k in range(50):
+            image = np.stack([(xx + 7 * k) % 256, (yy + 5 * k) % 256, ((xx + yy) // 4 + 40 * e) % 256], -1)
+            image = np.clip(image + rng.integers(-8, 8, image.shape), 0, 255).astype(np.uint8)
+            state = np.array([0.1 * k, 0.0, 0.0], np.float32)
+            ds.add_frame({"observation.images.front": image, "observation.state": state, "task": "Walk ahead."})
+        ds.save_episode()
+    ds.finalize()
+    print(f"wrote {root}")
+
+
 def video_frames():
     """For every video fixture, the frames FFmpeg decodes (PyAV, the library LeRobot's loaders
     use, converted to rgb24 by swscale): `frames.json` with each frame's presentation time and
@@ -235,8 +288,8 @@ def video_frames():
     against them."""
     import av
 
-    for root in sorted(ROOT.parent.glob("lerobot-*")):
-        videos = sorted(root.glob("videos/**/*.mp4"))
+    for root in sorted(ROOT.parent.glob("lerobot-*")) + [ROOT.parent / "video"]:
+        videos = sorted(root.glob("videos/**/*.mp4")) or sorted(root.glob("*.mp4"))
         if not videos:
             continue
         files = []
@@ -259,5 +312,8 @@ def video_frames():
 if __name__ == "__main__":
     import sys
 
-    commands = {"internnav": internnav, "lerobot": lerobot, "video-frames": video_frames}
-    commands[sys.argv[1] if len(sys.argv) > 1 else "internnav"]()
+    if len(sys.argv) > 1 and sys.argv[1] == "bench-video":
+        bench_video(sys.argv[2], sys.argv[3] if len(sys.argv) > 3 else "libsvtav1")
+    else:
+        commands = {"internnav": internnav, "lerobot": lerobot, "video-clip": video_clip, "video-frames": video_frames}
+        commands[sys.argv[1] if len(sys.argv) > 1 else "internnav"]()

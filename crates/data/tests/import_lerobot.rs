@@ -86,6 +86,48 @@ fn means(frame: &image::RgbImage) -> [f64; 3] {
     sum.map(|s| s / f64::from(frame.width() * frame.height()))
 }
 
+/// Decodes every video of fixture directory `name` (its `frames.json`, written by PyAV) and checks
+/// it against FFmpeg's frames: the presentation times, every frame's channel means, and every
+/// pixel of the middle frame. FFmpeg's default RGB conversion (swscale's fast path) reads about
+/// 1-1.5 codes darker than this one.
+fn decodes_as_ffmpeg_does(name: &str, codec: Codec) {
+    let reference = json(fixture(name).join("frames.json"));
+    for file in reference["files"].as_array().unwrap() {
+        let mut video = VideoFile::open(&fixture(name).join(file["file"].as_str().unwrap())).unwrap();
+        assert_eq!(video.codec(), codec, "{name}");
+        let times = numbers(&file["times"]);
+        assert_eq!(video.times(), times, "{name}: presentation times");
+        let frames = video.frames_at(&times, VIDEO_TOLERANCE_S).unwrap();
+        for (k, (frame, want)) in frames.iter().zip(file["means"].as_array().unwrap()).enumerate() {
+            let (got, want) = (means(frame), numbers(want));
+            for c in 0..3 {
+                assert!((got[c] - want[c]).abs() < 2.0, "{name} frame {k}: means {got:?}, FFmpeg's {want:?}");
+            }
+        }
+        let middle = &file["middle"];
+        let frame = &video.frames_at(&[middle["time"].as_f64().unwrap()], VIDEO_TOLERANCE_S).unwrap()[0];
+        let (mut total, mut worst) = (0.0, 0.0f64);
+        for (y, row) in middle["pixels"].as_array().unwrap().iter().enumerate() {
+            for (x, pixel) in row.as_array().unwrap().iter().enumerate() {
+                for (c, want) in numbers(pixel).into_iter().enumerate() {
+                    let d = (f64::from(frame.get_pixel(x as u32, y as u32).0[c]) - want).abs();
+                    total += d;
+                    worst = worst.max(d);
+                }
+            }
+        }
+        let mean = total / f64::from(frame.width() * frame.height() * 3);
+        eprintln!("{name}: middle frame against FFmpeg's: mean {mean:.3}, largest {worst}");
+        assert!(mean < 2.0 && worst <= 8.0, "{name}: mean {mean}, largest {worst}");
+    }
+}
+
+#[test]
+fn a_moving_h264_clip_decodes_as_ffmpeg_does() {
+    // P-frames OpenH264 holds back: flushing it after each sample failed on this clip.
+    decodes_as_ffmpeg_does("video", Codec::H264);
+}
+
 #[test]
 fn video_features_decode_to_the_frames_ffmpeg_decodes() {
     for (name, codec) in [
@@ -93,41 +135,7 @@ fn video_features_decode_to_the_frames_ffmpeg_decodes() {
         ("lerobot-v3.0-video", Codec::Av1),
         ("lerobot-v3.0-h264", Codec::H264),
     ] {
-        // The decoder against FFmpeg's frames (`frames.json`, by PyAV): every frame's channel
-        // means, and every pixel of the middle frame. FFmpeg's default RGB conversion (swscale's
-        // fast path) reads about 1-1.5 codes darker than this one.
-        let reference = json(fixture(name).join("frames.json"));
-        for file in reference["files"].as_array().unwrap() {
-            let mut video = VideoFile::open(&fixture(name).join(file["file"].as_str().unwrap())).unwrap();
-            assert_eq!(video.codec(), codec, "{name}");
-            let times = numbers(&file["times"]);
-            assert_eq!(video.times(), times, "{name}: presentation times");
-            let frames = video.frames_at(&times, VIDEO_TOLERANCE_S).unwrap();
-            for (k, (frame, want)) in frames.iter().zip(file["means"].as_array().unwrap()).enumerate() {
-                let (got, want) = (means(frame), numbers(want));
-                for c in 0..3 {
-                    assert!(
-                        (got[c] - want[c]).abs() < 2.0,
-                        "{name} frame {k}: means {got:?}, FFmpeg's {want:?}"
-                    );
-                }
-            }
-            let middle = &file["middle"];
-            let frame = &video.frames_at(&[middle["time"].as_f64().unwrap()], VIDEO_TOLERANCE_S).unwrap()[0];
-            let (mut total, mut worst) = (0.0, 0.0f64);
-            for (y, row) in middle["pixels"].as_array().unwrap().iter().enumerate() {
-                for (x, pixel) in row.as_array().unwrap().iter().enumerate() {
-                    for (c, want) in numbers(pixel).into_iter().enumerate() {
-                        let d = (f64::from(frame.get_pixel(x as u32, y as u32).0[c]) - want).abs();
-                        total += d;
-                        worst = worst.max(d);
-                    }
-                }
-            }
-            let mean = total / f64::from(frame.width() * frame.height() * 3);
-            eprintln!("{name}: middle frame against FFmpeg's: mean {mean:.3}, largest {worst}");
-            assert!(mean < 2.0 && worst <= 8.0, "{name}: mean {mean}, largest {worst}");
-        }
+        decodes_as_ffmpeg_does(name, codec);
         // The import: each step's frame is the one written for it (v3.0: from the episode's
         // `from_timestamp` on), as its levels show: green 40 a frame, blue 100 an episode, the
         // red ramp across (mean 127.5), through a lossy codec (a few codes off).

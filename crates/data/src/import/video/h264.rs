@@ -3,7 +3,8 @@
 //! bundles. OpenH264 reads Annex B byte streams, so the parameter sets of `avcC` and every NAL
 //! unit are passed on behind start codes.
 
-use openh264::decoder::{DecodedYUV, Decoder};
+use openh264::OpenH264API;
+use openh264::decoder::{DecodedYUV, Decoder, DecoderConfig, Flush};
 use openh264::formats::YUVSource;
 
 use super::yuv::{Chroma, Planes};
@@ -81,7 +82,11 @@ pub fn decode(
     on_picture: &mut dyn FnMut(Planes) -> Result<(), String>,
 ) -> Result<usize, String> {
     let config = read_config(avcc)?;
-    let mut decoder = Decoder::new().map_err(|e| format!("the H.264 decoder did not open: {e}"))?;
+    // Pictures are taken as the decoder gives them and the rest flushed at the end: flushing
+    // after every sample (the crate's default) breaks the decoding of larger streams.
+    let config_no_flush = DecoderConfig::new().flush_after_decode(Flush::NoFlush);
+    let mut decoder = Decoder::with_api_config(OpenH264API::from_source(), config_no_flush)
+        .map_err(|e| format!("the H.264 decoder did not open: {e}"))?;
     let mut shown = 0;
     let mut first = true;
     for sample in samples {
