@@ -34,7 +34,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::table::{Table, TableError};
-use super::video::{Codec, VideoFile};
+use super::video::{Codec, VideoError, VideoFile};
 use super::{
     DepthLabels, ImportSummary, SourceStep, Splits, StepError, StepOutput, VlnWalk, add_vln_episodes,
     read_episode_lines, resized_camera, validate_output, write_steps,
@@ -484,12 +484,17 @@ impl DataTable {
     }
 }
 
-/// The data tables read so far, by path relative to the dataset.
-type Tables = BTreeMap<String, DataTable>;
+/// The last data table and video file opened, by path relative to the dataset: consecutive
+/// episodes of a v3.0 dataset share them, and only one of each is held at a time.
+#[derive(Default)]
+struct Open {
+    table: Option<(String, DataTable)>,
+    video: Option<(String, VideoFile)>,
+}
 
 fn load(
     src: &Path,
-    tables: &mut Tables,
+    open: &mut Open,
     episode: EpisodeRef,
     mapping: &LeRobotMapping,
     depth_layout: Option<DepthLayout>,
@@ -499,10 +504,10 @@ fn load(
     let table_error = |e: TableError| fail(e.to_string());
     let instruction = tasks.first().map(|t| t.trim().to_owned()).filter(|t| !t.is_empty());
     let instruction = instruction.ok_or_else(|| fail("the episode's `tasks` holds no task".into()))?;
-    if !tables.contains_key(&table) {
-        tables.insert(table.clone(), DataTable::read(&src.join(&table)).map_err(table_error)?);
+    if open.table.as_ref().is_none_or(|(path, _)| *path != table) {
+        open.table = Some((table.clone(), DataTable::read(&src.join(&table)).map_err(table_error)?));
     }
-    let data = &tables[&table];
+    let data = &open.table.as_ref().expect("opened above").1;
     let (table, rows) = (&data.table, data.rows_of(episode));
     if rows.len() != length || rows.is_empty() {
         return Err(fail(format!(
@@ -536,9 +541,12 @@ fn load(
     let frames = match video {
         Some((path, from)) => {
             let times: Vec<f64> = times.iter().map(|t| from + t).collect();
-            VideoFile::open(&src.join(path))
-                .and_then(|mut v| v.frames_at(&times, VIDEO_TOLERANCE_S))
-                .map_err(|e| fail(format!("feature `{}`: {e}", mapping.camera)))?
+            let video_error = |e: VideoError| fail(format!("feature `{}`: {e}", mapping.camera));
+            if open.video.as_ref().is_none_or(|(current, _)| *current != path) {
+                open.video = Some((path.clone(), VideoFile::open(&src.join(&path)).map_err(video_error)?));
+            }
+            let (_, video) = open.video.as_mut().expect("opened above");
+            video.frames_at(&times, VIDEO_TOLERANCE_S).map_err(video_error)?
         }
         None => image_frames(table, &rows, mapping).map_err(table_error)?,
     };
@@ -560,7 +568,8 @@ fn load(
                 images.iter().position(|d| (d.width, d.height) != (frames[0].width(), frames[0].height()))
             {
                 return Err(fail(format!(
-                    "row {}: depth `{name}` is {}x{}; the colour frame is {}x{}",
+                    "{}: row {}: depth `{name}` is {}x{}; the colour frame is {}x{}",
+                    table.path().display(),
                     rows[k],
                     images[k].width,
                     images[k].height,
@@ -718,10 +727,10 @@ pub fn import(
             .unwrap_or_else(|| "lerobot".into())
     });
     let mut summary = ImportSummary::default();
-    let mut tables = Tables::new();
+    let mut open = Open::default();
     let mut output: Option<(DatasetWriter, CameraSpec, (u32, u32))> = None;
     for reference in episodes {
-        let loaded = load(src, &mut tables, reference, mapping, sources.depth).and_then(|l| match &output {
+        let loaded = load(src, &mut open, reference, mapping, sources.depth).and_then(|l| match &output {
             Some((_, _, size)) if *size != l.steps[0].rgb.dimensions() => Err(LeRobotError::Episode {
                 episode: l.episode,
                 message: format!(

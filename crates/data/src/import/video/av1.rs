@@ -17,8 +17,19 @@ use rav1d::src::lib::{
 
 use super::yuv::{Chroma, Planes};
 
-/// dav1d's "try again": the decoder wants its pictures taken (or more data) first.
-const EAGAIN: i32 = -11;
+/// dav1d's "try again" (`-EAGAIN`): the decoder wants its pictures taken (or more data) first.
+const EAGAIN: i32 = if cfg!(any(
+    target_os = "macos",
+    target_os = "ios",
+    target_os = "freebsd",
+    target_os = "openbsd",
+    target_os = "netbsd",
+    target_os = "dragonfly"
+)) {
+    -35
+} else {
+    -11
+};
 
 /// An open decoder, closed on drop.
 struct Decoder(Option<Dav1dContext>);
@@ -89,6 +100,9 @@ unsafe fn with_planes(
         DAV1D_PIXEL_LAYOUT_I400 => None,
         other => return Err(format!("AV1 pixel layout {other}")),
     };
+    if picture.stride.iter().any(|&s| s < 0) {
+        return Err("an AV1 picture with its rows stored bottom up".into());
+    }
     let [y_stride, c_stride] = picture.stride.map(|s| s.unsigned_abs());
     let plane = |i: usize, len: usize| -> Result<&[u8], String> {
         let data = picture.data[i].ok_or("a decoded AV1 picture without its planes")?;

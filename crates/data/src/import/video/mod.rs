@@ -86,22 +86,26 @@ impl VideoFile {
 
     /// The presentation times of the track's frames, seconds, ascending.
     pub fn times(&self) -> Vec<f64> {
-        let mut times: Vec<f64> = self.track.samples.iter().map(|s| self.track.seconds(s.time)).collect();
-        times.sort_by(f64::total_cmp);
-        times
+        self.presentation_order().1
+    }
+
+    /// The sample indices (decode order) in presentation order, and their times in seconds.
+    fn presentation_order(&self) -> (Vec<usize>, Vec<f64>) {
+        let samples = &self.track.samples;
+        let mut shown: Vec<usize> = (0..samples.len()).collect();
+        shown.sort_by_key(|&i| samples[i].time);
+        let times = shown.iter().map(|&i| self.track.seconds(samples[i].time)).collect();
+        (shown, times)
     }
 
     /// The frames shown at `times` (seconds on the file's presentation time line): for each, the
-    /// frame whose presentation time is nearest, which must be within `tolerance` seconds.
+    /// frame whose presentation time is nearest, which must be less than `tolerance` seconds away.
     /// Decoding starts at the last sync sample before the first frame needed and stops at the end
     /// of the group of pictures that holds the last.
     pub fn frames_at(&mut self, times: &[f64], tolerance: f64) -> Result<Vec<RgbImage>, VideoError> {
         let fail = |message: String| VideoError { path: self.path.clone(), message };
+        let (shown, shown_times) = self.presentation_order();
         let samples = &self.track.samples;
-        // Sample indices (decode order) in presentation order, and their times.
-        let mut shown: Vec<usize> = (0..samples.len()).collect();
-        shown.sort_by_key(|&i| samples[i].time);
-        let shown_times: Vec<f64> = shown.iter().map(|&i| self.track.seconds(samples[i].time)).collect();
         let mut wanted = Vec::with_capacity(times.len());
         for &t in times {
             let at = shown_times.partition_point(|&s| s < t);
@@ -110,7 +114,8 @@ impl VideoFile {
                 .min_by(|&a, &b| (shown_times[a] - t).abs().total_cmp(&(shown_times[b] - t).abs()))
                 .unwrap_or(0);
             let gap = (shown_times[nearest] - t).abs();
-            if gap.is_nan() || gap > tolerance {
+            // As LeRobot's loader: a frame strictly within the tolerance.
+            if gap.is_nan() || gap >= tolerance {
                 return Err(fail(format!(
                     "no frame within {tolerance} s of {t:.4} s (the nearest is at {:.4} s; the video spans {:.4}-{:.4} s)",
                     shown_times[nearest],

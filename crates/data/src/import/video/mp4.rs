@@ -168,25 +168,27 @@ impl Track {
     /// Reads the first video track of the MP4 file at `path`.
     pub fn read(path: &Path) -> Result<Self, String> {
         let mut file = File::open(path).map_err(|e| e.to_string())?;
-        let moov = top_level_box(&mut file, b"moov")?;
+        let length = file.metadata().map_err(|e| e.to_string())?.len();
+        let moov = top_level_box(&mut file, length, b"moov")?;
         for trak in boxes(&moov)?.into_iter().filter(|b| &b.kind == b"trak") {
             let mdia = child(trak.body, b"mdia")?;
             let mut hdlr = Fields::new(child(mdia, b"hdlr")?, "hdlr");
             hdlr.version()?;
             hdlr.u32()?;
             if hdlr.bytes(4)? == b"vide" {
-                return Self::parse(trak.body, &moov);
+                return Self::parse(trak.body, &moov, length);
             }
         }
         Err("no video track".into())
     }
 
-    fn parse(trak: &[u8], moov: &[u8]) -> Result<Self, String> {
+    /// The track of `trak`, its samples checked to lie within the file's `length` bytes.
+    fn parse(trak: &[u8], moov: &[u8], length: u64) -> Result<Self, String> {
         let mdia = child(trak, b"mdia")?;
-        let timescale = media_timescale(child(mdia, b"mdhd")?)?;
+        let timescale = timescale_of(child(mdia, b"mdhd")?, "mdhd")?;
         let stbl = descend(mdia, &[b"minf", b"stbl"])?;
         let (entry, config, colour, width, height) = sample_entry(child(stbl, b"stsd")?)?;
-        let sizes = sample_sizes(child(stbl, b"stsz")?)?;
+        let sizes = sample_sizes(child(stbl, b"stsz")?, length)?;
         let chunks = match child(stbl, b"stco") {
             Ok(stco) => chunk_offsets(stco, false)?,
             Err(_) => chunk_offsets(child(stbl, b"co64").map_err(|_| "no `stco` or `co64` box")?, true)?,
@@ -202,19 +204,28 @@ impl Track {
             Err(_) => None,
         };
         let shift = match child(trak, b"edts") {
-            Ok(edts) => {
-                presentation_shift(child(edts, b"elst")?, movie_timescale(child(moov, b"mvhd")?)?, timescale)?
-            }
+            Ok(edts) => presentation_shift(
+                child(edts, b"elst")?,
+                timescale_of(child(moov, b"mvhd")?, "mvhd")?,
+                timescale,
+            )?,
             Err(_) => 0,
         };
-        let samples = (0..sizes.len())
-            .map(|i| Sample {
-                offset: offsets[i],
-                size: sizes[i],
-                time: decode_times[i] + composition[i] - shift,
-                sync: sync.as_ref().is_none_or(|s| s.binary_search(&(i as u32 + 1)).is_ok()),
-            })
-            .collect();
+        let mut samples = Vec::with_capacity(sizes.len());
+        for i in 0..sizes.len() {
+            if offsets[i].checked_add(u64::from(sizes[i])).is_none_or(|end| end > length) {
+                return Err(format!(
+                    "sample {i} ({} bytes at byte {}) lies beyond the file's {length} bytes",
+                    sizes[i], offsets[i]
+                ));
+            }
+            let time = decode_times[i]
+                .checked_add(composition[i])
+                .and_then(|t| t.checked_sub(shift))
+                .ok_or_else(|| format!("sample {i}'s presentation time overflows"))?;
+            let sync = sync.as_ref().is_none_or(|s| s.binary_search(&(i as u32 + 1)).is_ok());
+            samples.push(Sample { offset: offsets[i], size: sizes[i], time, sync });
+        }
         Ok(Self { entry, config, colour, width, height, timescale, samples })
     }
 
@@ -235,8 +246,7 @@ impl Track {
 
 /// The body of the first top-level box of type `kind`, found by seeking over the others (`mdat`
 /// may be large).
-fn top_level_box(file: &mut File, kind: &[u8; 4]) -> Result<Vec<u8>, String> {
-    let length = file.metadata().map_err(|e| e.to_string())?.len();
+fn top_level_box(file: &mut File, length: u64, kind: &[u8; 4]) -> Result<Vec<u8>, String> {
     let mut at = 0u64;
     while at < length {
         let mut header = [0u8; 16];
@@ -246,7 +256,7 @@ fn top_level_box(file: &mut File, kind: &[u8; 4]) -> Result<Vec<u8>, String> {
             .map_err(|e| e.to_string())?;
         let (header_len, size) = box_header(&header[..available])?;
         let size = size.unwrap_or(length - at);
-        if size < header_len as u64 || at + size > length {
+        if size < header_len as u64 || size > length - at {
             return Err(format!("box `{}` at byte {at} overruns the file", kind_name(&header[4..8])));
         }
         if &header[4..8] == kind {
@@ -261,22 +271,14 @@ fn top_level_box(file: &mut File, kind: &[u8; 4]) -> Result<Vec<u8>, String> {
     Err(format!("no `{}` box: not an MP4 file, or one cut short", kind_name(kind)))
 }
 
-fn media_timescale(mdhd: &[u8]) -> Result<u32, String> {
-    let mut f = Fields::new(mdhd, "mdhd");
+/// The timescale of an `mdhd` (media) or `mvhd` (movie) box: after the version, flags and the
+/// creation and modification times.
+fn timescale_of(body: &[u8], what: &'static str) -> Result<u32, String> {
+    let mut f = Fields::new(body, what);
     let skip = if f.version()? == 1 { 16 } else { 8 };
     f.bytes(skip)?;
     match f.u32()? {
-        0 => Err("`mdhd` gives a timescale of 0".into()),
-        t => Ok(t),
-    }
-}
-
-fn movie_timescale(mvhd: &[u8]) -> Result<u32, String> {
-    let mut f = Fields::new(mvhd, "mvhd");
-    let skip = if f.version()? == 1 { 16 } else { 8 };
-    f.bytes(skip)?;
-    match f.u32()? {
-        0 => Err("`mvhd` gives a timescale of 0".into()),
+        0 => Err(format!("`{what}` gives a timescale of 0")),
         t => Ok(t),
     }
 }
@@ -317,13 +319,17 @@ fn sample_entry(stsd: &[u8]) -> Result<Entry, String> {
     Ok((kind_name(&entry.kind), config, colour, width, height))
 }
 
-fn sample_sizes(stsz: &[u8]) -> Result<Vec<u32>, String> {
+/// The sample sizes; a file of `length` bytes holds at most `length / size` samples of one size.
+fn sample_sizes(stsz: &[u8], length: u64) -> Result<Vec<u32>, String> {
     let mut f = Fields::new(stsz, "stsz");
     f.version()?;
     let fixed = f.u32()?;
     if fixed != 0 {
-        let n = f.u32()? as usize;
-        return Ok(vec![fixed; n]);
+        let n = f.u32()?;
+        if u64::from(n) * u64::from(fixed) > length {
+            return Err(format!("`stsz` declares {n} samples of {fixed} bytes, more than the file holds"));
+        }
+        return Ok(vec![fixed; n as usize]);
     }
     let n = f.count(4)?;
     (0..n).map(|_| f.u32()).collect()
@@ -341,10 +347,15 @@ fn sample_offsets(stsc: &[u8], chunks: &[u64], sizes: &[u32]) -> Result<Vec<u64>
     let mut f = Fields::new(stsc, "stsc");
     f.version()?;
     let n = f.count(12)?;
-    let mut runs = Vec::with_capacity(n);
+    let mut runs: Vec<(usize, usize)> = Vec::with_capacity(n);
     for _ in 0..n {
         let (first_chunk, per_chunk) = (f.u32()? as usize, f.u32()? as usize);
         f.u32()?;
+        if let Some(&(previous, _)) = runs.last()
+            && first_chunk <= previous
+        {
+            return Err(format!("`stsc` runs out of order: chunk {first_chunk} after chunk {previous}"));
+        }
         runs.push((first_chunk, per_chunk));
     }
     let mut offsets = Vec::with_capacity(sizes.len());
@@ -357,7 +368,7 @@ fn sample_offsets(stsc: &[u8], chunks: &[u64], sizes: &[u32]) -> Result<Vec<u64>
             for _ in 0..per_chunk {
                 let Some(&size) = sizes.get(offsets.len()) else { break };
                 offsets.push(at);
-                at += u64::from(size);
+                at = at.checked_add(u64::from(size)).ok_or("a chunk's samples overrun 64-bit offsets")?;
             }
         }
     }
@@ -380,7 +391,7 @@ fn decode_times(stts: &[u8], samples: usize) -> Result<Vec<i64>, String> {
                 break;
             }
             times.push(t);
-            t += delta;
+            t = t.checked_add(delta).ok_or("`stts` times overflow")?;
         }
     }
     if times.len() != samples {
@@ -389,16 +400,17 @@ fn decode_times(stts: &[u8], samples: usize) -> Result<Vec<i64>, String> {
     Ok(times)
 }
 
+/// Composition offsets, read as signed in both versions, as FFmpeg reads them (writers put
+/// negative offsets in version 0 boxes too).
 fn composition_offsets(ctts: &[u8], samples: usize) -> Result<Vec<i64>, String> {
     let mut f = Fields::new(ctts, "ctts");
-    let signed = f.version()? == 1;
+    f.version()?;
     let n = f.count(8)?;
     let mut offsets = Vec::with_capacity(samples);
     for _ in 0..n {
-        let count = f.u32()?;
-        let raw = f.u32()?;
-        let offset = if signed { i64::from(raw as i32) } else { i64::from(raw) };
-        offsets.extend(std::iter::repeat_n(offset, count as usize));
+        let count = f.u32()? as usize;
+        let offset = i64::from(f.u32()? as i32);
+        offsets.extend(std::iter::repeat_n(offset, count.min(samples - offsets.len())));
     }
     if offsets.len() < samples {
         return Err(format!("`ctts` offsets {} samples; `stsz` has {samples}", offsets.len()));
@@ -423,18 +435,19 @@ fn presentation_shift(elst: &[u8], movie_timescale: u32, timescale: u32) -> Resu
     let mut f = Fields::new(elst, "elst");
     let wide = f.version()? == 1;
     let n = f.count(if wide { 20 } else { 12 })?;
-    let mut empty = 0i64;
+    let mut empty = 0i128;
     for _ in 0..n {
         let (duration, media_time) = if wide {
-            (f.u64()? as i64, f.u64()? as i64)
+            (i128::from(f.u64()?), i128::from(f.u64()? as i64))
         } else {
-            (i64::from(f.u32()?), i64::from(f.u32()? as i32))
+            (i128::from(f.u32()?), i128::from(f.u32()? as i32))
         };
         f.u32()?;
         if media_time == -1 {
             empty += duration;
         } else {
-            return Ok(media_time - empty * i64::from(timescale) / i64::from(movie_timescale));
+            let shift = media_time - empty * i128::from(timescale) / i128::from(movie_timescale);
+            return i64::try_from(shift).map_err(|_| "the edit list's times overflow".to_string());
         }
     }
     Ok(0)
@@ -484,11 +497,44 @@ mod tests {
     }
 
     #[test]
+    fn hostile_sizes_and_counts_are_errors_not_hangs_or_huge_allocations() {
+        // A top-level box whose 64-bit size would wrap the file position back to its start.
+        let mut bytes = vec![0, 0, 0, 8, b'f', b't', b'y', b'p'];
+        bytes.extend_from_slice(&[0, 0, 0, 1, b'f', b'r', b'e', b'e']);
+        bytes.extend_from_slice(&(u64::MAX - 7).to_be_bytes());
+        let mut file = tempfile::tempfile().unwrap();
+        std::io::Write::write_all(&mut file, &bytes).unwrap();
+        let e = top_level_box(&mut file, bytes.len() as u64, b"moov").unwrap_err();
+        assert!(e.contains("`free` at byte 8 overruns the file"), "{e}");
+        // Four billion samples of one size in a file of a thousand bytes.
+        let stsz = full_box(b"stsz", 0, &words(&[100, u32::MAX]));
+        let e = sample_sizes(&stsz[8..], 1000).unwrap_err();
+        assert!(e.contains("more than the file holds"), "{e}");
+        // A composition run longer than the track: only the track's samples are kept.
+        let ctts = full_box(b"ctts", 0, &words(&[1, u32::MAX, (-512i32) as u32]));
+        assert_eq!(composition_offsets(&ctts[8..], 3).unwrap(), [-512; 3]);
+        // Sample-to-chunk runs must move forward.
+        let stsc = full_box(b"stsc", 0, &words(&[2, 3, 1, 1, 2, 1, 1]));
+        let e = sample_offsets(&stsc[8..], &[0, 10, 20], &[1, 1, 1]).unwrap_err();
+        assert!(e.contains("out of order: chunk 2 after chunk 3"), "{e}");
+        // A 64-bit edit whose media time cannot be a presentation shift.
+        let mut elst = full_box(b"elst", 1, &words(&[2]));
+        elst.extend_from_slice(&u64::MAX.to_be_bytes());
+        elst.extend_from_slice(&u64::MAX.to_be_bytes());
+        elst.extend_from_slice(&words(&[0x10000]));
+        elst.extend_from_slice(&u64::MAX.to_be_bytes());
+        elst.extend_from_slice(&[0x7f, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff]);
+        elst.extend_from_slice(&words(&[0x10000]));
+        let e = presentation_shift(&elst[8..], 1, u32::MAX).unwrap_err();
+        assert!(e.contains("overflow"), "{e}");
+    }
+
+    #[test]
     fn short_and_overrunning_boxes_are_errors() {
         let e = boxes(&[0, 0, 0, 40, b'm', b'o', b'o', b'v', 0, 0]).err().unwrap();
         assert!(e.contains("`moov` overruns its parent"), "{e}");
         let stsz = full_box(b"stsz", 0, &words(&[0, 1000]));
-        let e = sample_sizes(&stsz[8..]).unwrap_err();
+        let e = sample_sizes(&stsz[8..], u64::MAX).unwrap_err();
         assert!(e.contains("declares 1000 entries"), "{e}");
     }
 }
