@@ -617,9 +617,7 @@ fn depth_images(
                     (width, height, values)
                 }
                 DepthLayout::Png => {
-                    let image = image::load_from_memory(table.bytes(row, name, Some("bytes"))?)
-                        .map_err(|e| bad(format!("not a decodable image: {e}")))?;
-                    let image::DynamicImage::ImageLuma16(grey) = image else {
+                    let image::DynamicImage::ImageLuma16(grey) = table_image(table, row, name)? else {
                         return Err(bad("expected a 16-bit grey PNG".into()));
                     };
                     let (w, h) = (grey.width() as usize, grey.height() as usize);
@@ -649,18 +647,17 @@ fn image_frames(
     rows: &[usize],
     mapping: &LeRobotMapping,
 ) -> Result<Vec<image::RgbImage>, TableError> {
-    rows.par_iter()
-        .map(|&row| {
-            let bytes = table.bytes(row, &mapping.camera, Some("bytes"))?;
-            let image = image::load_from_memory(bytes).map_err(|e| TableError::Value {
-                path: table.path().to_owned(),
-                row,
-                column: mapping.camera.clone(),
-                message: format!("not a decodable image: {e}"),
-            })?;
-            Ok(image.into_rgb8())
-        })
-        .collect()
+    rows.par_iter().map(|&row| Ok(table_image(table, row, &mapping.camera)?.into_rgb8())).collect()
+}
+
+/// The image in `row` of an `image` feature's `column`: PNG or JPEG bytes, as LeRobot stores them.
+fn table_image(table: &Table, row: usize, column: &str) -> Result<image::DynamicImage, TableError> {
+    image::load_from_memory(table.bytes(row, column, Some("bytes"))?).map_err(|e| TableError::Value {
+        path: table.path().to_owned(),
+        row,
+        column: column.to_owned(),
+        message: format!("not a decodable image: {e}"),
+    })
 }
 
 fn create(
