@@ -96,7 +96,7 @@ fn decodes_as_ffmpeg_does(name: &str, codec: Codec) {
         let mut video = VideoFile::open(&fixture(name).join(file["file"].as_str().unwrap())).unwrap();
         assert_eq!(video.codec(), codec, "{name}");
         let times = numbers(&file["times"]);
-        assert_eq!(video.times(), times, "{name}: presentation times");
+        assert_eq!(video.times(), &times[..], "{name}: presentation times");
         let frames = video.frames_at(&times, VIDEO_TOLERANCE_S).unwrap();
         for (k, (frame, want)) in frames.iter().zip(file["means"].as_array().unwrap()).enumerate() {
             let (got, want) = (means(frame), numbers(want));
@@ -158,20 +158,19 @@ fn video_features_decode_to_the_frames_ffmpeg_decodes() {
 
 /// A copy of fixture `name` in `dir`, `edit` applied to it.
 fn edited_copy(name: &str, dir: &std::path::Path, edit: impl FnOnce(&std::path::Path)) -> PathBuf {
-    let copy = dir.join(name);
-    let mut stack = vec![fixture(name)];
-    while let Some(d) = stack.pop() {
-        for entry in std::fs::read_dir(&d).unwrap().map(Result::unwrap) {
-            let to = copy.join(entry.path().strip_prefix(fixture(name)).unwrap());
-            if entry.path().is_dir() {
-                std::fs::create_dir_all(&to).unwrap();
-                stack.push(entry.path());
+    fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+        std::fs::create_dir_all(to).unwrap();
+        for entry in std::fs::read_dir(from).unwrap().map(Result::unwrap) {
+            let target = to.join(entry.file_name());
+            if entry.file_type().unwrap().is_dir() {
+                copy_dir(&entry.path(), &target);
             } else {
-                std::fs::create_dir_all(to.parent().unwrap()).unwrap();
-                std::fs::copy(entry.path(), &to).unwrap();
+                std::fs::copy(entry.path(), target).unwrap();
             }
         }
     }
+    let copy = dir.join(name);
+    copy_dir(&fixture(name), &copy);
     edit(&copy);
     copy
 }

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use image::RgbImage;
 
-use mp4::{Sample, Track};
+use mp4::Track;
 
 /// A codec this module decodes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -65,19 +65,26 @@ pub struct VideoFile {
     file: File,
     track: Track,
     codec: Codec,
+    /// The sample indices (decode order) in presentation order, and their times in seconds,
+    /// ascending: sorted once, for every [`Self::frames_at`] call on the file.
+    shown: Vec<usize>,
+    shown_times: Vec<f64>,
 }
 
 impl VideoFile {
     /// Opens `path` and reads its video track's sample table.
     pub fn open(path: &Path) -> Result<Self, VideoError> {
         let fail = |message: String| VideoError { path: path.to_owned(), message };
-        let track = Track::read(path).map_err(fail)?;
+        let mut file = File::open(path).map_err(|e| fail(e.to_string()))?;
+        let track = Track::read(&mut file).map_err(fail)?;
         let codec = Codec::of_entry(&track.entry).map_err(fail)?;
         if track.samples.is_empty() {
             return Err(fail("the video track has no samples (a fragmented MP4 is not read)".into()));
         }
-        let file = File::open(path).map_err(|e| fail(e.to_string()))?;
-        Ok(Self { path: path.to_owned(), file, track, codec })
+        let mut shown: Vec<usize> = (0..track.samples.len()).collect();
+        shown.sort_by_key(|&i| track.samples[i].time);
+        let shown_times = shown.iter().map(|&i| track.seconds(track.samples[i].time)).collect();
+        Ok(Self { path: path.to_owned(), file, track, codec, shown, shown_times })
     }
 
     pub fn codec(&self) -> Codec {
@@ -85,17 +92,8 @@ impl VideoFile {
     }
 
     /// The presentation times of the track's frames, seconds, ascending.
-    pub fn times(&self) -> Vec<f64> {
-        self.presentation_order().1
-    }
-
-    /// The sample indices (decode order) in presentation order, and their times in seconds.
-    fn presentation_order(&self) -> (Vec<usize>, Vec<f64>) {
-        let samples = &self.track.samples;
-        let mut shown: Vec<usize> = (0..samples.len()).collect();
-        shown.sort_by_key(|&i| samples[i].time);
-        let times = shown.iter().map(|&i| self.track.seconds(samples[i].time)).collect();
-        (shown, times)
+    pub fn times(&self) -> &[f64] {
+        &self.shown_times
     }
 
     /// The frames shown at `times` (seconds on the file's presentation time line): for each, the
@@ -104,8 +102,7 @@ impl VideoFile {
     /// of the group of pictures that holds the last.
     pub fn frames_at(&mut self, times: &[f64], tolerance: f64) -> Result<Vec<RgbImage>, VideoError> {
         let fail = |message: String| VideoError { path: self.path.clone(), message };
-        let (shown, shown_times) = self.presentation_order();
-        let samples = &self.track.samples;
+        let (shown, shown_times, samples) = (&self.shown, &self.shown_times, &self.track.samples);
         let mut wanted = Vec::with_capacity(times.len());
         for &t in times {
             let at = shown_times.partition_point(|&s| s < t);
@@ -130,7 +127,6 @@ impl VideoFile {
         };
         let start = (0..=first).rev().find(|&i| samples[i].sync).unwrap_or(0);
         let end = (last + 1..samples.len()).find(|&i| samples[i].sync).unwrap_or(samples.len());
-        let range: Vec<Sample> = samples[start..end].to_vec();
         // The decoders give pictures in presentation order: the k-th is the sample of the range
         // with the k-th presentation time.
         let mut order: Vec<usize> = (start..end).collect();
@@ -150,7 +146,7 @@ impl VideoFile {
             Ok(())
         };
         let file = &mut self.file;
-        let mut read = range.iter().enumerate().map(|(i, sample)| {
+        let mut read = samples[start..end].iter().enumerate().map(|(i, sample)| {
             Track::read_sample(file, sample).map_err(|e| format!("sample {}: {e}", start + i))
         });
         let decoded = match self.codec {
@@ -161,11 +157,11 @@ impl VideoFile {
             },
         }
         .map_err(|e| fail(format!("samples {start}-{}: {e}", end - 1)))?;
-        if decoded != range.len() {
+        if decoded != end - start {
             return Err(fail(format!(
                 "samples {start}-{} decoded to {decoded} pictures; expected {}",
                 end - 1,
-                range.len()
+                end - start
             )));
         }
         frames

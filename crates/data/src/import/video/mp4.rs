@@ -16,7 +16,6 @@
 
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
-use std::path::Path;
 
 /// A box's type and its body.
 struct Mp4Box<'a> {
@@ -165,11 +164,10 @@ pub struct Track {
 }
 
 impl Track {
-    /// Reads the first video track of the MP4 file at `path`.
-    pub fn read(path: &Path) -> Result<Self, String> {
-        let mut file = File::open(path).map_err(|e| e.to_string())?;
+    /// Reads the first video track of the MP4 file `file`.
+    pub fn read(file: &mut File) -> Result<Self, String> {
         let length = file.metadata().map_err(|e| e.to_string())?.len();
-        let moov = top_level_box(&mut file, length, b"moov")?;
+        let moov = top_level_box(file, length, b"moov")?;
         for trak in boxes(&moov)?.into_iter().filter(|b| &b.kind == b"trak") {
             let mdia = child(trak.body, b"mdia")?;
             let mut hdlr = Fields::new(child(mdia, b"hdlr")?, "hdlr");
@@ -415,7 +413,6 @@ fn composition_offsets(ctts: &[u8], samples: usize) -> Result<Vec<i64>, String> 
     if offsets.len() < samples {
         return Err(format!("`ctts` offsets {} samples; `stsz` has {samples}", offsets.len()));
     }
-    offsets.truncate(samples);
     Ok(offsets)
 }
 
