@@ -148,6 +148,12 @@ pub struct StageRun {
     /// Probability that a training navigation row is seen left–right mirrored (`span::mirror`;
     /// validation rows never are). Needs a camera rig that is its own mirror image.
     pub mirror: f64,
+    /// Probability that a training row where the expert stops, of a goal-conditioned task, is
+    /// seen with its prompt's goal redrawn uniformly within `action_head.stop_radius` of the
+    /// robot (any bearing) and the label "stay" (not in the paper; `span::samples::Augment`).
+    /// The expert stops within that radius of its goal, so its own stops never show a goal
+    /// closer or behind; a policy that overshoots sees both. Needs `span_nav.goal_each_step`.
+    pub stop_goal_redraw: f64,
 }
 
 impl StageRun {
@@ -171,6 +177,7 @@ impl StageRun {
             ed_init: true,
             vqvae_from: PathBuf::from("runs/vqvae"),
             mirror: 0.0,
+            stop_goal_redraw: 0.0,
         }
     }
 
@@ -378,11 +385,10 @@ impl Validate for StageRun {
             ));
         }
         data::config::require_positive("head_lr", self.head_lr)?;
-        if !(0.0..=1.0).contains(&self.mirror) {
-            return Err(Invalid::new(
-                "mirror",
-                format!("expected a probability in [0, 1], got {}", self.mirror),
-            ));
+        for (key, p) in [("mirror", self.mirror), ("stop_goal_redraw", self.stop_goal_redraw)] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(Invalid::new(key, format!("expected a probability in [0, 1], got {p}")));
+            }
         }
         self.optim.validate().map_err(|e| e.within("optim"))
     }

@@ -390,6 +390,17 @@ fn bad_input_stops_before_any_step() {
     let err = run(&args(StageKind::One, Some(config.clone()), &out, None, None, false)).unwrap_err();
     assert!(format!("{err:#}").contains("stage1.mirror"), "{err:#}");
     assert!(!out.exists());
+    let redraw_without_goals = text
+        .replacen("ed_init = false", "ed_init = false\nstop_goal_redraw = 0.5", 1)
+        .replace("[span_nav]\n", "[span_nav]\ngoal_each_step = false\n");
+    fs::write(&config, redraw_without_goals).unwrap();
+    let err = run(&args(StageKind::One, Some(config.clone()), &out, None, None, false)).unwrap_err();
+    assert!(
+        format!("{err:#}").contains("stage1.stop_goal_redraw")
+            && format!("{err:#}").contains("goal_each_step"),
+        "{err:#}"
+    );
+    assert!(!out.exists());
     let text = text.replace("ed_init = false", "ed_init = true\nvqvae_from = \"nowhere\"");
     fs::write(&config, text).unwrap();
     let err = run(&args(StageKind::One, Some(config.clone()), &out, None, None, false)).unwrap_err();
@@ -479,48 +490,70 @@ fn stage1_starts_from_an_hf_qwen3_vl_directory() {
     }
 }
 
+/// The micro dataset's training corpus, a tokenizer trained on its texts and a random tiny model:
+/// what `Inputs` needs to turn drawn rows into batches.
+struct MicroInputs {
+    _dir: tempfile::TempDir,
+    dataset: data::dataset::Dataset,
+    corpus: train::span::samples::Corpus,
+    tokenizer: model::qwen3vl::tokenizer::Tokenizer,
+    processor: model::qwen3vl::preprocess::ImageProcessor,
+    model: model::span_nav::SpanNav,
+    device: burn::prelude::Device,
+}
+
+impl MicroInputs {
+    fn new() -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let dataset = data::dataset::Dataset::open(&micro_dataset()).unwrap();
+        let corpus = train::span::samples::Corpus::load(&dataset, "train", true, &[]).unwrap();
+        let path = write_config(dir.path(), 1, "");
+        let config: train::config::TrainConfig = toml::from_str(&fs::read_to_string(path).unwrap()).unwrap();
+        let tokenizer_path = dir.path().join("tokenizer.json");
+        train::span::tokenizer::train_tokenizer(&corpus.texts(), &config.tokenizer, &tokenizer_path).unwrap();
+        let tokenizer = model::qwen3vl::tokenizer::Tokenizer::from_file(&tokenizer_path).unwrap();
+        let vlm = model::qwen3vl::Qwen3VlConfig::load(&vlm_config()).unwrap();
+        let device = burn::prelude::Device::flex();
+        let model = model::span_nav::SpanNav::new(&config.span_nav, &vlm, &config.vqvae.model, &device);
+        let processor = model::span_nav::image_processor(&vlm);
+        Self { _dir: dir, dataset, corpus, tokenizer, processor, model, device }
+    }
+
+    fn inputs(&self) -> train::span::batch::Inputs<'_> {
+        train::span::batch::Inputs {
+            dataset: &self.dataset,
+            corpus: &self.corpus,
+            tokenizer: &self.tokenizer,
+            processor: &self.processor,
+            no_occupancy: &[],
+        }
+    }
+
+    fn nav(&self, drawn: &[train::span::samples::DrawnNav]) -> train::span::batch::NavBatch {
+        self.inputs().nav(&self.model, drawn, &self.device).unwrap()
+    }
+}
+
 /// A mirrored row's batch is the plain row's in the mirror: its waypoints' `y` and `θ` negated,
 /// its occupancy's y cells reversed, "left" and "right" swapped in its instruction and in the
 /// goal restated from the negated lateral offset (`span::mirror` checks the frames' flip).
 #[test]
 fn a_mirrored_row_is_the_row_in_the_mirror() {
     use burn::prelude::*;
-    use data::dataset::Dataset;
-    use model::qwen3vl::Qwen3VlConfig;
-    use model::qwen3vl::tokenizer::Tokenizer;
-    use model::span_nav::{SpanNav, nav_prefix};
-    use train::span::batch::Inputs;
+    use model::span_nav::nav_prefix;
     use train::span::mirror::mirror_words;
-    use train::span::samples::{Corpus, batch_rng};
+    use train::span::samples::{Augment, DrawnNav, batch_rng};
 
     let _guard = serial();
-    let tmp = tempfile::tempdir().unwrap();
-    let dataset = Dataset::open(&micro_dataset()).unwrap();
-    let corpus = Corpus::load(&dataset, "train", true, &[]).unwrap();
-    let path = write_config(tmp.path(), 1, "");
-    let config: train::config::TrainConfig = toml::from_str(&fs::read_to_string(path).unwrap()).unwrap();
-    let tokenizer_path = tmp.path().join("tokenizer.json");
-    train::span::tokenizer::train_tokenizer(&corpus.texts(), &config.tokenizer, &tokenizer_path).unwrap();
-    let tokenizer = Tokenizer::from_file(&tokenizer_path).unwrap();
-    let vlm = Qwen3VlConfig::load(&vlm_config()).unwrap();
-    let device = Device::flex();
-    let model = SpanNav::new(&config.span_nav, &vlm, &config.vqvae.model, &device);
-    let processor = model::span_nav::image_processor(&vlm);
-    let inputs = Inputs {
-        dataset: &dataset,
-        corpus: &corpus,
-        tokenizer: &tokenizer,
-        processor: &processor,
-        no_occupancy: &[],
-    };
+    let m = MicroInputs::new();
+    let (corpus, tokenizer) = (&m.corpus, &m.tokenizer);
     let tasks = corpus.weighted_tasks(&Default::default()).unwrap();
-    let plain = corpus.draw_nav(&tasks, &model.config.history, 6, 0.0, &mut batch_rng(3, 0, 0));
+    let plain =
+        corpus.draw_nav(&tasks, &m.model.config.history, 6, &Augment::default(), &mut batch_rng(3, 0, 0));
     assert!(plain.iter().all(|d| !d.mirrored), "no coin at probability 0");
-    let mirrored: Vec<_> =
-        plain.iter().cloned().map(|d| train::span::samples::DrawnNav { mirrored: true, ..d }).collect();
-    let (a, b) =
-        (inputs.nav(&model, &plain, &device).unwrap(), inputs.nav(&model, &mirrored, &device).unwrap());
-    let sign = Tensor::<1>::from_floats([1.0, -1.0, -1.0], &device).reshape([1, 1, 3]);
+    let mirrored: Vec<_> = plain.iter().cloned().map(|d| DrawnNav { mirrored: true, ..d }).collect();
+    let (a, b) = (m.nav(&plain), m.nav(&mirrored));
+    let sign = Tensor::<1>::from_floats([1.0, -1.0, -1.0], &m.device).reshape([1, 1, 3]);
     let expected = a.trajectories.clone().mul(sign);
     assert_eq!(b.trajectories.into_data(), expected.into_data());
     let (oa, ob) = (a.occupancy.unwrap(), b.occupancy.unwrap());
@@ -541,6 +574,52 @@ fn a_mirrored_row_is_the_row_in_the_mirror() {
         assert_eq!(ra.frames.len(), rb.frames.len());
     }
     assert!(swapped > 0, "some instruction names a side");
+}
+
+/// `stop_goal_redraw` touches only the stops of goal-conditioned episodes: their prompt restates a
+/// goal drawn within the stop radius at any bearing and their label is "stay"; every other row's
+/// batch is the plain row's.
+#[test]
+fn a_stop_goal_redraw_moves_the_goal_of_stops_only() {
+    use model::span_nav::nav_suffix;
+    use train::span::samples::{Augment, DrawnNav, batch_rng};
+
+    let _guard = serial();
+    let m = MicroInputs::new();
+    let radius = 0.25;
+    let tasks = m.corpus.weighted_tasks(&Default::default()).unwrap();
+    let augment = Augment { stop_goal_redraw: 1.0, stop_radius: radius, ..Augment::default() };
+    let drawn = m.corpus.draw_nav(&tasks, &m.model.config.history, 64, &augment, &mut batch_rng(5, 0, 0));
+    let stops = drawn.iter().filter(|d| m.corpus.stops_near_goal(d.row, radius)).count();
+    assert!(stops > 0 && stops < drawn.len(), "{stops} of {} rows are stops", drawn.len());
+    let mut behind = 0;
+    for d in &drawn {
+        let episode = &m.corpus.episodes[d.row.episode];
+        let last = episode.steps[d.row.step].trajectory.waypoints.last().unwrap();
+        let stop = episode.task.is_goal_conditioned() && last.x.hypot(last.y) < radius;
+        assert_eq!(d.stop_goal.is_some(), stop, "every stop of a goal-conditioned task, nothing else");
+        if let Some([x, y]) = d.stop_goal {
+            assert!(x.hypot(y) < radius);
+            behind += usize::from(x < 0.0);
+        }
+    }
+    assert!(behind > 0 && behind < stops, "{behind} of {stops} redrawn goals behind the robot");
+    let plain: Vec<_> = drawn.iter().cloned().map(|d| DrawnNav { stop_goal: None, ..d }).collect();
+    let host = |rows: &[DrawnNav]| m.inputs().host_nav(rows, 1, true).unwrap();
+    let (a, b) = (host(&plain), host(&drawn));
+    let waypoints = a.trajectories.len() / drawn.len();
+    let (ta, tb) = (a.trajectories.chunks(waypoints), b.trajectories.chunks(waypoints));
+    for (r, ((d, ta), tb)) in drawn.iter().zip(ta).zip(tb).enumerate() {
+        assert_eq!(a.texts[r].0, b.texts[r].0);
+        match d.stop_goal {
+            Some(goal) => {
+                assert!(tb.iter().all(|&v| v == 0.0), "row {r}: the label stays");
+                assert_eq!(b.texts[r].1, m.tokenizer.encode(&nav_suffix(Some(goal))).unwrap());
+            }
+            None => assert_eq!((ta, &a.texts[r].1), (tb, &b.texts[r].1), "row {r}"),
+        }
+    }
+    assert_eq!((a.pixels, a.occupancy), (b.pixels, b.occupancy));
 }
 
 #[test]

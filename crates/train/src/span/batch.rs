@@ -102,7 +102,8 @@ impl Inputs<'_> {
             batch.pixels.push(self.processor.preprocess(&images)?);
             batch.ages.push((0..images.len()).map(|k| d.row.step - steps[k / cameras]).collect());
             let step = &episode.steps[d.row.step];
-            let goal = step_goal(goal_each_step, episode.task, episode.goal, &step.pose);
+            let goal =
+                d.stop_goal.or_else(|| step_goal(goal_each_step, episode.task, episode.goal, &step.pose));
             let (instruction, goal) = if d.mirrored {
                 (mirror_words(&episode.instruction), goal.map(mirror_point))
             } else {
@@ -113,7 +114,8 @@ impl Inputs<'_> {
                 encode(self.tokenizer, &nav_suffix(goal))?,
             ));
             batch.trajectories.extend(step.trajectory.waypoints.iter().flat_map(|w| {
-                let waypoint = [w.x as f32, w.y as f32, w.theta as f32];
+                let waypoint =
+                    if d.stop_goal.is_some() { [0.0; 3] } else { [w.x as f32, w.y as f32, w.theta as f32] };
                 if d.mirrored { mirror_waypoint(waypoint) } else { waypoint }
             }));
             if let Some(sample) = self.corpus.occupancy(d.row, self.no_occupancy) {

@@ -145,6 +145,14 @@ pub(super) fn check_stage(
             );
         }
     }
+    if sc.stop_goal_redraw > 0.0 && !config.span_nav.goal_each_step {
+        bail!(
+            "{}: key `stage{}.stop_goal_redraw` = {} needs `span_nav.goal_each_step = true` (the goal it redraws is the one each step's prompt restates)",
+            config_path.display(),
+            args.stage.number(),
+            sc.stop_goal_redraw
+        );
+    }
     let train = Corpus::load(&dataset, "train", args.stage == StageKind::One, &sc.no_occupancy_tasks)?;
     let val = Corpus::load(&dataset, "val", false, &sc.no_occupancy_tasks)?;
     if !args.resume {

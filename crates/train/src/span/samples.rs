@@ -25,13 +25,30 @@ pub struct NavRow {
     pub step: usize,
 }
 
-/// A navigation row drawn for a batch, with the history steps it sees (oldest first) and whether
-/// it is seen in the mirror (`span::mirror`).
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// A navigation row drawn for a batch, with the history steps it sees (oldest first), whether
+/// it is seen in the mirror (`span::mirror`) and whether its goal is redrawn at a stop.
+#[derive(Debug, Clone, PartialEq)]
 pub struct DrawnNav {
     pub row: NavRow,
     pub history: Vec<usize>,
     pub mirrored: bool,
+    /// A stop-goal redraw (`[stage].stop_goal_redraw`): the prompt's goal `[x, y]` (robot frame,
+    /// metres, before any mirroring) in place of the step's, and the label "stay where you are"
+    /// (every waypoint zero) in place of its trajectory.
+    pub stop_goal: Option<[f64; 2]>,
+}
+
+/// How drawn training rows are augmented (validation rows never are).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Augment {
+    /// Probability that a row is seen left–right mirrored.
+    pub mirror: f64,
+    /// Probability that a stop-labelled row of a goal-conditioned task has its goal redrawn
+    /// uniformly within `stop_radius` of the robot, at any bearing.
+    pub stop_goal_redraw: f64,
+    /// Metres: a label is a stop when its last waypoint lies closer than this to the robot
+    /// (`action_head.stop_radius`), and a redrawn goal lies within it.
+    pub stop_radius: f64,
 }
 
 /// The rows of one split.
@@ -130,14 +147,28 @@ impl Corpus {
         Ok(tasks)
     }
 
-    /// `count` navigation rows for micro-batch `(step, micro)`, each mirrored with probability
-    /// `mirror` (no coin is drawn at 0, so such draws equal those from before the mirror existed).
+    /// Whether `row` is a stop of a goal-conditioned episode: its label's last waypoint closer than
+    /// `radius` to the robot (`losses::stop_labels`' rule), and a goal to restate.
+    pub fn stops_near_goal(&self, row: NavRow, radius: f64) -> bool {
+        let episode = &self.episodes[row.episode];
+        let last = episode.steps[row.step].trajectory.waypoints.last().map(|w| [w.x, w.y]);
+        episode.task.is_goal_conditioned()
+            && episode.goal.is_some()
+            && last.is_some_and(|l| data::trajectory::plan_stops(Some(l), radius))
+    }
+
+    /// `count` navigation rows for micro-batch `(step, micro)`, augmented by `augment`: each row
+    /// mirrored with probability `augment.mirror`, and each stop of a goal-conditioned episode
+    /// given a goal redrawn within the stop radius with probability `augment.stop_goal_redraw`
+    /// (the robot is where the expert stops whatever the goal's bearing, since its goal lies
+    /// within the stop radius). No coin is drawn for an augmentation at 0, so such draws equal
+    /// those from before it existed.
     pub fn draw_nav(
         &self,
         tasks: &[(TaskKind, f64)],
         history: &HistoryConfig,
         count: usize,
-        mirror: f64,
+        augment: &Augment,
         rng: &mut Rng,
     ) -> Vec<DrawnNav> {
         let total: f64 = tasks.iter().map(|t| t.1).sum();
@@ -151,10 +182,21 @@ impl Corpus {
                 let rows = &self.by_task[&task.unwrap_or(&tasks[tasks.len() - 1]).0];
                 let row = rows[rng.below(rows.len() as u64) as usize];
                 let seed = rng.next_u64();
+                let mirrored = augment.mirror > 0.0 && rng.unit() < augment.mirror;
+                let redraw = augment.stop_goal_redraw > 0.0
+                    && self.stops_near_goal(row, augment.stop_radius)
+                    && rng.unit() < augment.stop_goal_redraw;
+                let stop_goal = redraw.then(|| {
+                    // Uniform over the disc: the radius as the square root of a uniform fraction.
+                    let (r, bearing) =
+                        (augment.stop_radius * rng.unit().sqrt(), std::f64::consts::TAU * rng.unit());
+                    [r * bearing.cos(), r * bearing.sin()]
+                });
                 DrawnNav {
                     row,
                     history: sample_history(row.step, history.frames, history.decay, history.floor, seed),
-                    mirrored: mirror > 0.0 && rng.unit() < mirror,
+                    mirrored,
+                    stop_goal,
                 }
             })
             .collect()

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::batch::{HostNav, HostQa, Inputs, nav_batch, qa_batch};
 use super::losses::{StageKind, stage_loss};
-use super::samples::batch_rng;
+use super::samples::{Augment, batch_rng};
 use crate::clip::clip_global_norm;
 use crate::config::StageRun;
 use crate::param_groups::{ModuleVisit, split_off};
@@ -116,7 +116,11 @@ impl StageStep<'_> {
                     &self.tasks,
                     &self.span_nav.history,
                     self.run.batch_size,
-                    self.run.mirror,
+                    &Augment {
+                        mirror: self.run.mirror,
+                        stop_goal_redraw: self.run.stop_goal_redraw,
+                        stop_radius: self.span_nav.action_head.stop_radius,
+                    },
                     &mut rng,
                 );
                 let qa_rows = corpus.draw_qa(self.run.qa_batch_size, &mut rng);

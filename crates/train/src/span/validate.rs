@@ -8,7 +8,7 @@ use occ_vqvae::pretrain::IouCounts;
 
 use super::batch::Inputs;
 use super::losses::{latent_loss, occupancy_loss, qa_loss, stop_labels, stop_loss};
-use super::samples::batch_rng;
+use super::samples::{Augment, batch_rng};
 use crate::config::{StageRun, TrainConfig};
 
 pub(super) struct Validation {
@@ -80,7 +80,8 @@ pub(super) fn validate(
     let mut done = 0;
     while done < sc.val_rows {
         let n = sc.batch_size.min(sc.val_rows - done);
-        let drawn = inputs.corpus.draw_nav(&tasks, &config.span_nav.history, n, 0.0, &mut rng);
+        let drawn =
+            inputs.corpus.draw_nav(&tasks, &config.span_nav.history, n, &Augment::default(), &mut rng);
         let nav = inputs.nav(model, &drawn, device)?;
         let out = model.forward(&nav.inputs, nav.occupancy.as_ref(), Forcing::Student)?;
         act += host(super::losses::action_loss(&out.trajectory, &nav.trajectories));
