@@ -60,6 +60,9 @@ fn the_small_config_is_the_tiny_model_with_longer_schedules_and_larger_batches()
     // length as its stop.
     assert!(small.span_nav.action_head.stop && !tiny.span_nav.action_head.stop);
     small.span_nav.action_head.stop = false;
+    // The stop-goal redraw in stage 2, measured on the small world as well.
+    assert!(small.stage2.stop_goal_redraw > 0.0 && tiny.stage2.stop_goal_redraw == 0.0);
+    small.stage2.stop_goal_redraw = 0.0;
     let (w, t) = (&mut small.vlm_pretrain, &tiny.vlm_pretrain);
     assert!(w.steps > t.steps);
     (w.steps, w.batch_size, w.qa_batch_size, w.grounding_batch_size, w.checkpoint_every) =
