@@ -43,6 +43,18 @@ fn the_tiny_config_builds() {
     assert_eq!(model.latent, [32, 15, 10]);
 }
 
+/// The larger VLM measured on the small world (docs/evaluation.md, "A model size, measured")
+/// builds with the small config's SpanNav.
+#[test]
+fn the_small_vlm_builds_with_the_small_config() {
+    let config: TrainConfig = load_toml(&repo().join("configs/small.toml")).unwrap();
+    let vlm = Qwen3VlConfig::load(&repo().join("configs/vlm/small.json")).unwrap();
+    vlm.check().unwrap();
+    assert_eq!((vlm.text.hidden_size, vlm.text.num_hidden_layers, vlm.vision.depth), (128, 4, 4));
+    let model = SpanNav::new(&config.span_nav, &vlm, &config.vqvae.model, &Device::flex());
+    assert_eq!(model.action_query.dims(), [1, 128]);
+}
+
 #[test]
 fn the_small_config_is_the_tiny_model_with_longer_schedules_and_larger_batches() {
     let tiny: TrainConfig = load_toml(&repo().join("configs/tiny.toml")).unwrap();
