@@ -376,44 +376,41 @@ fn sample_offsets(stsc: &[u8], chunks: &[u64], sizes: &[u32]) -> Result<Vec<u64>
     Ok(offsets)
 }
 
-fn decode_times(stts: &[u8], samples: usize) -> Result<Vec<i64>, String> {
-    let mut f = Fields::new(stts, "stts");
+/// A table of `(sample count, value)` runs (`stts`, `ctts`) expanded to one value per sample, the
+/// runs past `samples` cut off; `what` names the values in the error when they cover fewer.
+fn per_sample_runs(table: &[u8], name: &'static str, what: &str, samples: usize) -> Result<Vec<u32>, String> {
+    let mut f = Fields::new(table, name);
     f.version()?;
     let n = f.count(8)?;
-    let mut times = Vec::with_capacity(samples);
-    let mut t = 0i64;
+    let mut values = Vec::with_capacity(samples);
     for _ in 0..n {
-        let (count, delta) = (f.u32()?, i64::from(f.u32()?));
-        for _ in 0..count {
-            if times.len() == samples {
-                break;
-            }
-            times.push(t);
-            t = t.checked_add(delta).ok_or("`stts` times overflow")?;
-        }
+        let (count, value) = (f.u32()? as usize, f.u32()?);
+        values.extend(std::iter::repeat_n(value, count.min(samples - values.len())));
     }
-    if times.len() != samples {
-        return Err(format!("`stts` times {} samples; `stsz` has {samples}", times.len()));
+    if values.len() < samples {
+        return Err(format!("`{name}` {what} {} samples; `stsz` has {samples}", values.len()));
     }
-    Ok(times)
+    Ok(values)
+}
+
+/// Each sample's decode time: the running sum of the `stts` deltas.
+fn decode_times(stts: &[u8], samples: usize) -> Result<Vec<i64>, String> {
+    let mut t = 0i64;
+    per_sample_runs(stts, "stts", "times", samples)?
+        .into_iter()
+        .map(|delta| {
+            let time = t;
+            t = t.checked_add(i64::from(delta)).ok_or("`stts` times overflow")?;
+            Ok(time)
+        })
+        .collect()
 }
 
 /// Composition offsets, read as signed in both versions, as FFmpeg reads them (writers put
 /// negative offsets in version 0 boxes too).
 fn composition_offsets(ctts: &[u8], samples: usize) -> Result<Vec<i64>, String> {
-    let mut f = Fields::new(ctts, "ctts");
-    f.version()?;
-    let n = f.count(8)?;
-    let mut offsets = Vec::with_capacity(samples);
-    for _ in 0..n {
-        let count = f.u32()? as usize;
-        let offset = i64::from(f.u32()? as i32);
-        offsets.extend(std::iter::repeat_n(offset, count.min(samples - offsets.len())));
-    }
-    if offsets.len() < samples {
-        return Err(format!("`ctts` offsets {} samples; `stsz` has {samples}", offsets.len()));
-    }
-    Ok(offsets)
+    let offsets = per_sample_runs(ctts, "ctts", "offsets", samples)?;
+    Ok(offsets.into_iter().map(|o| i64::from(o as i32)).collect())
 }
 
 /// Sync sample numbers (1-based), ascending.
