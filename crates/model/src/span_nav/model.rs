@@ -134,8 +134,9 @@ pub struct NavOutput {
     pub z_out: Option<Tensor<4>>,
     /// `[B, Z, X, Y]`: `Dec(z_out)` (of its quantization in the discrete variant).
     pub occupancy_logits: Option<Tensor<4>>,
-    /// `[A, C_z, x, y]`: `Enc(O_GT)` of the annotated rows, a constant computed without autodiff
-    /// (the latent loss target).
+    /// `[A, C_z, x, y]`: in teacher forcing, `Enc(O_GT)` of the annotated rows, a constant (the
+    /// latent loss target, which only stage 1 scores). Other forcings leave it out, since their
+    /// training loss does not use it; [`SpanNav::latent_target`] computes it for any occupancy.
     pub z_target: Option<Tensor<4>>,
     /// Discrete variant: the VQ loss of quantizing `z_out`.
     pub vq_loss: Option<Tensor<1>>,
@@ -565,6 +566,14 @@ impl SpanNav {
         }
     }
 
+    /// `[A, C_z, x, y]`: `Enc(O_GT)` of `occupancy`'s grids, computed without autodiff (`None`
+    /// without an occupancy path). A detached encode whose graph reaches no loss would never be
+    /// freed by burn (tracel-ai/burn#4970), and memory and step time would grow each step.
+    pub fn latent_target(&self, occupancy: &Occupancy) -> Option<Tensor<4>> {
+        let spatial = self.spatial.as_ref()?;
+        Some(spatial.occ.encoder.valid().forward(occupancy.grids.clone().inner()))
+    }
+
     /// A navigation forward over a batch of rows.
     pub fn forward(
         &self,
@@ -631,13 +640,13 @@ impl SpanNav {
             }
             _ => None,
         };
-        // The target is a constant. In teacher forcing it is the action's `Enc(O_GT)` detached,
-        // the same values without a second encoder pass; otherwise it is encoded without autodiff:
-        // a detached encode whose graph reaches no loss would never be freed by burn
-        // (tracel-ai/burn#4970; w/o CoT), and memory and step time would grow each step.
-        let z_target = match &teacher {
-            Some(z) => Some(z.clone().detach()),
-            None => occupancy.map(|o| spatial.occ.encoder.valid().forward(o.grids.clone().inner())),
+        // The target is a constant, for teacher forcing's `L_latent` only. With CoT it is the
+        // action's `Enc(O_GT)` detached, the same values without a second encoder pass; without,
+        // it is encoded without autodiff (`Self::latent_target`).
+        let z_target = match (&forcing, &teacher) {
+            (_, Some(z)) => Some(z.clone().detach()),
+            (Forcing::Teacher, None) => occupancy.and_then(|o| self.latent_target(o)),
+            _ => None,
         };
         let query_start = e.layout.columns(|s| matches!(s, Slot::SpatialQuery(_)))[0];
         if !self.config.cot {

@@ -89,10 +89,8 @@ pub(super) fn validate(
             let labels = stop_labels(&nav.trajectories, config.span_nav.action_head.stop_radius);
             *stop.get_or_insert(0.0) += host(stop_loss(logits, labels));
         }
-        // With occupancy passed in, the forward returns its target `Enc(O_GT)` too.
-        if let (Some(logits), Some(z_out), Some(target), Some(o)) =
-            (&out.occupancy_logits, &out.z_out, &out.z_target, &nav.occupancy)
-        {
+        if let (Some(logits), Some(z_out), Some(o)) = (&out.occupancy_logits, &out.z_out, &nav.occupancy) {
+            let target = &model.latent_target(o).expect("an occupancy output has an occupancy path");
             occ += host(occupancy_loss(logits, Some(o)));
             iou.add(super::losses::rows(logits.clone(), &o.rows), o.grids.clone());
             latent += host(latent_loss(z_out, Some(target), Some(o)));
