@@ -231,13 +231,16 @@ impl Walk {
         if let Some(vlm) = &inputs.vlm {
             let r = report(vlm)?;
             println!(
-                "vlm-pretrain: val depth {} (constant {}), bird's-eye BCE {} (constant {}), QA {}, grounding accuracy {}",
+                "vlm-pretrain: val depth {} (constant {}), bird's-eye BCE {} (constant {}), QA {}, grounding accuracy {}, \
+                 goal {} (constant {})",
                 number(&r["val_depth"]),
                 number(&r["val_depth_constant"]),
                 number(&r["val_bev"]),
                 number(&r["val_bev_constant"]),
                 number(&r["val_qa"]),
-                number(&r["val_grounding_accuracy"])
+                number(&r["val_grounding_accuracy"]),
+                number(&r["val_goal"]),
+                number(&r["val_goal_constant"])
             );
         }
         for stage in ["stage1", "stage2"] {

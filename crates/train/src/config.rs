@@ -217,7 +217,7 @@ pub struct WorldPretrainRun {
     pub loss: WorldLossWeights,
     /// The VLM's optimisation.
     pub optim: OptimConfig,
-    /// Learning rate of the depth and bird's-eye heads.
+    /// Learning rate of the dense heads (depth, bird's-eye, goal).
     pub head_lr: f64,
 }
 
@@ -251,11 +251,14 @@ pub struct WorldLossWeights {
     pub bev: f64,
     pub qa: f64,
     pub grounding: f64,
+    /// Mean squared error of the goal the prompt states, read from the row's last state
+    /// (`world::targets::goal_features`); 0 leaves the goal head out.
+    pub goal: f64,
 }
 
 impl Default for WorldLossWeights {
     fn default() -> Self {
-        Self { depth: 1.0, bev: 1.0, qa: 1.0, grounding: 1.0 }
+        Self { depth: 1.0, bev: 1.0, qa: 1.0, grounding: 1.0, goal: 0.0 }
     }
 }
 
@@ -276,6 +279,7 @@ impl Validate for WorldPretrainRun {
             ("loss.bev", l.bev),
             ("loss.qa", l.qa),
             ("loss.grounding", l.grounding),
+            ("loss.goal", l.goal),
         ])?;
         data::config::require_positive("head_lr", self.head_lr)?;
         self.optim.validate().map_err(|e| e.within("optim"))

@@ -130,7 +130,7 @@ fn run(cli: Cli) -> Result<()> {
             let optional = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.4}"));
             println!(
                 "{}: {} steps; val depth {:.4} (constant {:.4}), bird's-eye BCE {} (constant {}), IoU {}, QA {}, \
-                 grounding {} (accuracy {})",
+                 grounding {} (accuracy {}), goal {} (constant {})",
                 out.display(),
                 r.steps,
                 r.val_depth,
@@ -140,7 +140,9 @@ fn run(cli: Cli) -> Result<()> {
                 optional(r.val_bev_iou),
                 optional(r.val_qa),
                 optional(r.val_grounding),
-                optional(r.val_grounding_accuracy)
+                optional(r.val_grounding_accuracy),
+                optional(r.val_goal),
+                optional(r.val_goal_constant)
             );
         }
         Command::Stage1 { run } => stage(StageKind::One, run, None)?,

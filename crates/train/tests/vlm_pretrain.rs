@@ -1,6 +1,6 @@
 //! `train vlm-pretrain` end to end on a micro dataset: the run-directory contract, an HF-layout
 //! VLM that equals the trained one and that stage 1 starts from, an exact resume, falling
-//! losses, and errors before any step.
+//! losses, the goal targets of the frame rows, and errors before any step.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -26,7 +26,7 @@ fn micro_dataset() -> PathBuf {
     common::micro_dataset(&DIR, |c| {
         c.indoor_scenes = 4;
         c.val_scenes = 2;
-        c.tasks.vln = 2.0;
+        c.tasks.vln = 1.0;
         c.test_scenes = 0;
         c.episodes_per_scene = 3;
         c.qa_per_episode = 1;
@@ -43,7 +43,7 @@ fn write_config(dir: &Path, dataset: &Path, steps: u64, extra: &str) -> PathBuf 
          [span_nav.action_head]\nhidden = 64\n\
          [vlm_pretrain]\nsteps = {steps}\nbatch_size = 4\nqa_batch_size = 1\ngrounding_batch_size = 2\n\
          grounding_frames = 3\nbev_pool = 10\nlog_every = 1\ncheckpoint_every = 3\nkeep_checkpoints = 2\n\
-         val_rows = 4\nhead_lr = 3e-3\n[vlm_pretrain.optim]\nlr = 2e-3\nmin_lr = 1e-4\nwarmup_steps = 2\n\
+         val_rows = 8\nhead_lr = 3e-3\n[vlm_pretrain.loss]\ngoal = 1.0\n[vlm_pretrain.optim]\nlr = 2e-3\nmin_lr = 1e-4\nwarmup_steps = 2\n\
          grad_clip = 10.0\n\
          [stage1]\nsteps = 1\nbatch_size = 2\nqa_batch_size = 1\nlog_every = 1\ncheckpoint_every = 1\n\
          val_rows = 2\ned_init = false\n",
@@ -97,16 +97,18 @@ fn pretraining_writes_the_trained_vlm_in_hf_layout_and_stage1_starts_from_it() {
         ("val_qa", report.val_qa),
         ("val_grounding", report.val_grounding),
         ("val_grounding_accuracy", report.val_grounding_accuracy),
+        ("val_goal", report.val_goal),
+        ("val_goal_constant", report.val_goal_constant),
     ] {
         assert!(value.is_some_and(f64::is_finite), "{name}: {value:?}");
     }
     assert!(report.val_depth.is_finite() && report.val_depth_constant > 0.0, "{report:?}");
 
     // Every term is logged and falls from the random start (the heads first learn the world's
-    // mean depth and how empty it is; the answers their words).
+    // mean depth, how empty it is and where goals lie; the answers their words).
     let records = train_records(&out);
     assert_eq!(records.len(), 30);
-    for term in ["loss", "depth", "bev", "qa", "grounding"] {
+    for term in ["loss", "depth", "bev", "qa", "grounding", "goal"] {
         // A step's batch may hold no row with an occupancy label: its record has no `bev`.
         let mean = |rs: &[Value]| {
             let values: Vec<f64> = rs.iter().filter_map(|r| r[term].as_f64()).collect();
@@ -129,7 +131,7 @@ fn pretraining_writes_the_trained_vlm_in_hf_layout_and_stage1_starts_from_it() {
             let train_config: train::config::TrainConfig =
                 data::config::load_toml(&dir.join("config.toml")).unwrap();
             cells = 3 * 2;
-            let model = WorldModel::new(&train_config.span_nav, &vlm, cells, &device)
+            let model = WorldModel::new(&train_config.span_nav, &vlm, cells, true, &device)
                 .try_load_file(dir.join("model.bpk"))
                 .unwrap();
             let ids = Tensor::<2, Int>::from_data(TensorData::new(vec![7i64, 20, 41, 9], [1, 4]), &device);
@@ -219,6 +221,52 @@ fn bad_input_is_refused_before_any_step() {
     let config = write_config(tmp.path(), &copy, 2, "");
     let e = format!("{:#}", run(&args(Some(config), &tmp.path().join("c"), None, false)).unwrap_err());
     assert!(e.contains("no depth") && e.contains("step 0"), "{e}");
+}
+
+/// A frame row's goal target is the goal its prompt restates, for exactly the goal-conditioned
+/// rows; VLN rows, whose prompt states none, get none.
+#[test]
+fn frame_rows_carry_the_goal_their_prompt_states() {
+    use model::span_nav::{SpanNav, nav_suffix, step_goal};
+    use train::world::rows::WorldRows;
+    use train::world::targets::goal_features;
+    let tmp = tempfile::tempdir().unwrap();
+    let dataset = data::dataset::Dataset::open(&micro_dataset()).unwrap();
+    let corpus = train::span::samples::Corpus::load(&dataset, "train", false, &[]).unwrap();
+    let config: train::config::TrainConfig =
+        data::config::load_toml(&write_config(tmp.path(), &micro_dataset(), 1, "")).unwrap();
+    let tokenizer_path = tmp.path().join("tokenizer.json");
+    train::span::tokenizer::train_tokenizer(&corpus.texts(), &config.tokenizer, &tokenizer_path).unwrap();
+    let tokenizer = model::qwen3vl::tokenizer::Tokenizer::from_file(&tokenizer_path).unwrap();
+    let vlm = Qwen3VlConfig::load(&repo().join("configs/vlm/tiny.json")).unwrap();
+    let device = Device::flex();
+    let model = SpanNav::new(&config.span_nav, &vlm, &config.vqvae.model, &device);
+    let processor = model::span_nav::image_processor(&vlm);
+    let inputs = train::span::batch::Inputs {
+        dataset: &dataset,
+        corpus: &corpus,
+        tokenizer: &tokenizer,
+        processor: &processor,
+        no_occupancy: &[],
+    };
+    let drawn = WorldRows::new(&dataset, &corpus).unwrap().draw_frames(12, &mut data::rng::Rng::new(5));
+    let batch = inputs.frames(&model, &drawn, 10, &device).unwrap();
+    let mut want_rows = Vec::new();
+    let mut want = Vec::new();
+    for (r, row) in drawn.iter().enumerate() {
+        let episode = &corpus.episodes[row.episode];
+        let goal = step_goal(true, episode.task, episode.goal, &episode.steps[row.step].pose);
+        assert_eq!(batch.rows[r].suffix, tokenizer.encode(&nav_suffix(goal)).unwrap(), "row {r}");
+        if let Some(g) = goal {
+            want_rows.push(r);
+            want.extend(goal_features(g));
+        }
+    }
+    assert!(!want_rows.is_empty() && want_rows.len() < drawn.len(), "both kinds drawn: {want_rows:?}");
+    let (targets, rows) = batch.goal.expect("goal rows were drawn");
+    assert_eq!(rows, want_rows);
+    assert_eq!(targets.dims(), [rows.len(), 3]);
+    assert_eq!(targets.into_data().try_to_vec::<f32>().unwrap(), want);
 }
 
 fn copy_dir(from: &Path, to: &Path) {

@@ -1,7 +1,7 @@
 //! World pretraining's rows and how they are drawn. A **frame row** is a training step's
 //! current frames (every camera, full resolution) in the navigation prompt, labelled with each
-//! vision patch's log-depth (`targets::patch_log_depth`) and the bird's-eye occupancy of the
-//! step's crop (`targets::bev_cells`). A **grounding row** shows a VLN instruction beside
+//! vision patch's log-depth (`targets::patch_log_depth`), the bird's-eye occupancy of the
+//! step's crop (`targets::bev_cells`) and the goal its prompt states (`targets::goal_features`). A **grounding row** shows a VLN instruction beside
 //! `grounding_frames` frames of a walk, its own or another VLN episode's (even odds), and is
 //! answered `yes` or `no` through the LM head. QA rows are the dataset's.
 //!
@@ -14,7 +14,7 @@ use data::dataset::{Dataset, TaskKind};
 use data::rng::Rng;
 use model::span_nav::{FrameRow, QaInput, SpanNav, nav_prefix, nav_suffix, step_goal};
 
-use super::targets::{bev_cells, bev_len, patch_log_depth};
+use super::targets::{bev_cells, bev_len, goal_features, patch_log_depth};
 use crate::span::batch::Inputs;
 use crate::span::samples::{Corpus, NavRow};
 
@@ -26,6 +26,9 @@ pub struct FrameBatch {
     pub depth: Tensor<2>,
     /// The bird's-eye cells `[A, cells]` of the rows with an occupancy label, and those rows.
     pub bev: Option<(Tensor<2>, Vec<usize>)>,
+    /// The goal features `[G, 3]` (`targets::goal_features`) of the rows whose prompt restates a
+    /// goal (goal-conditioned tasks with `span_nav.goal_each_step`), and those rows.
+    pub goal: Option<(Tensor<2>, Vec<usize>)>,
 }
 
 /// The steps a frame row can be drawn from, and the VLN episodes a grounding row can show.
@@ -102,7 +105,7 @@ pub fn spaced_steps(len: usize, count: usize) -> Vec<usize> {
 }
 
 impl Inputs<'_> {
-    /// The frame micro-batch of `rows`: their frames encoded, depth and bird's-eye targets.
+    /// The frame micro-batch of `rows`: their frames encoded, depth, bird's-eye and goal targets.
     pub fn frames(
         &self,
         model: &SpanNav,
@@ -138,6 +141,7 @@ impl Inputs<'_> {
         let encoded = model.encode_frames(&visuals.iter().collect::<Vec<_>>())?;
         let mut inputs = Vec::with_capacity(rows.len());
         let (mut samples, mut labelled) = (Vec::new(), Vec::new());
+        let (mut goals, mut goal_rows) = (Vec::new(), Vec::new());
         for (r, (row, frames)) in rows.iter().zip(encoded).enumerate() {
             let episode = &self.corpus.episodes[row.episode];
             let step = &episode.steps[row.step];
@@ -147,6 +151,10 @@ impl Inputs<'_> {
                 frames,
                 suffix: self.tokenizer.encode(&nav_suffix(goal))?,
             });
+            if let Some(g) = goal {
+                goals.extend(goal_features(g));
+                goal_rows.push(r);
+            }
             if let Some(sample) = step.occupancy {
                 samples.push(sample);
                 labelled.push(r);
@@ -167,7 +175,9 @@ impl Inputs<'_> {
             let n = bev_len(shape, bev_pool);
             Some((Tensor::from_data(TensorData::new(cells, [samples.len(), n]), device), labelled))
         };
-        Ok(FrameBatch { rows: inputs, depth, bev })
+        let goal = (!goal_rows.is_empty())
+            .then(|| (Tensor::from_data(TensorData::new(goals, [goal_rows.len(), 3]), device), goal_rows));
+        Ok(FrameBatch { rows: inputs, depth, bev, goal })
     }
 
     /// The grounding micro-batch of `(instruction episode, walk episode)` pairs, `frames` frames

@@ -1,6 +1,6 @@
 //! World pretraining's dense targets, computed on the host from what the dataset stores: each
-//! vision patch's log-depth from the rendered depth map, and the bird's-eye occupancy of the
-//! step's occupancy crop.
+//! vision patch's log-depth from the rendered depth map, the bird's-eye occupancy of the
+//! step's occupancy crop, and the goal its prompt restates.
 
 /// Depths are clamped to `[MIN_DEPTH, MAX_DEPTH]` metres before the logarithm; a pixel with no
 /// surface within range counts as `MAX_DEPTH` (the renderer's range).
@@ -86,9 +86,31 @@ pub fn bev_len([_, x, y]: [usize; 3], pool: usize) -> usize {
     x.div_ceil(pool) * y.div_ceil(pool)
 }
 
+/// What the goal term regresses of a goal restated in the robot frame (`g = (x, y)` metres, x
+/// forward, y left; `model::span_nav::step_goal`): `[cos θ, sin θ, ln(1 + d)]`, its bearing
+/// `θ = atan2(y, x)` on the unit circle (no jump at ±180°) and its distance `d = |g|` on a log
+/// scale, the two numbers the prompt's `Goal:` line states.
+pub fn goal_features([x, y]: [f64; 2]) -> [f32; 3] {
+    let d = x.hypot(y);
+    let (sin, cos) = if d > 0.0 { (y / d, x / d) } else { (0.0, 1.0) };
+    [cos as f32, sin as f32, d.ln_1p() as f32]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn goal_features_are_the_bearing_on_the_circle_and_the_log_distance() {
+        let close = |a: [f32; 3], b: [f64; 3]| a.iter().zip(b).all(|(a, b)| (f64::from(*a) - b).abs() < 1e-6);
+        // 2 m straight ahead; 3 m to the left; (-1, -1): 135° to the right, √2 m away.
+        assert!(close(goal_features([2.0, 0.0]), [1.0, 0.0, 3.0f64.ln()]));
+        assert!(close(goal_features([0.0, 3.0]), [0.0, 1.0, 4.0f64.ln()]));
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        assert!(close(goal_features([-1.0, -1.0]), [-h, -h, (1.0 + 2.0f64.sqrt()).ln()]));
+        // At the goal the bearing is taken as straight ahead.
+        assert_eq!(goal_features([0.0, 0.0]), [1.0, 0.0, 0.0]);
+    }
 
     #[test]
     fn log_depth_clamps_and_counts_no_surface_as_the_range() {

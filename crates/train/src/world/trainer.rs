@@ -1,10 +1,12 @@
 //! `train vlm-pretrain`: the loop. Each step draws `batch_size` frame rows, `qa_batch_size` QA
 //! rows and `grounding_batch_size` grounding rows (`rows`), and minimises
-//! `w_depth·L_depth + w_bev·L_bev + w_qa·L_qa + w_grounding·L_grounding`: the mean squared error of
-//! every patch's log-depth predicted from its visual token's last hidden state by a linear head,
-//! the binary cross-entropy of the bird's-eye occupancy predicted from the row's last state by
-//! another, and the cross entropy of the QA and grounding answers through the LM head. AdamW
-//! with warmup + cosine (`head_lr` for the two heads), global-norm clipping, checkpoints with an
+//! `w_depth·L_depth + w_bev·L_bev + w_goal·L_goal + w_qa·L_qa + w_grounding·L_grounding`: the mean
+//! squared error of every patch's log-depth predicted from its visual token's last hidden state by
+//! a linear head, the binary cross-entropy of the bird's-eye occupancy predicted from the row's
+//! last state by another, the mean squared error of the prompt's goal read from the same state by
+//! a third (when `w_goal > 0`), and the cross entropy of the QA and grounding answers through the
+//! LM head. AdamW
+//! with warmup + cosine (`head_lr` for the dense heads), global-norm clipping, checkpoints with an
 //! exact `--resume`, a stop on a non-finite loss.
 //!
 //! The run directory holds the contract (`config.toml`, `metrics.jsonl`, `checkpoints/`,
@@ -69,10 +71,29 @@ pub struct WorldModel {
     pub depth: Linear,
     /// `[hidden] → [cells]`: the bird's-eye occupancy logits from the row's last state.
     pub bev: Linear,
+    /// `[hidden] → [3]`: the prompt's goal (`targets::goal_features`) from the row's last state;
+    /// present when `[vlm_pretrain.loss] goal` is above zero.
+    pub goal: Option<Linear>,
+}
+
+/// The frame rows' loss terms, with the predictions validation scores.
+pub struct FrameLosses {
+    pub depth: Tensor<1>,
+    /// `L_bev` and the logits `[A, cells]` of the labelled rows.
+    pub bev: Option<(Tensor<1>, Tensor<2>)>,
+    /// `L_goal` and the predicted features `[G, 3]` of the rows that state a goal.
+    pub goal: Option<(Tensor<1>, Tensor<2>)>,
 }
 
 impl WorldModel {
-    pub fn new(span_nav: &SpanNavConfig, vlm: &Qwen3VlConfig, bev_cells: usize, device: &Device) -> Self {
+    /// With a goal head when `goal`.
+    pub fn new(
+        span_nav: &SpanNavConfig,
+        vlm: &Qwen3VlConfig,
+        bev_cells: usize,
+        goal: bool,
+        device: &Device,
+    ) -> Self {
         let config = SpanNavConfig { occupancy: false, cot: false, ..span_nav.clone() };
         let nav = SpanNav::new(&config, vlm, &Default::default(), device);
         let hidden = vlm.text.hidden_size;
@@ -81,11 +102,13 @@ impl WorldModel {
             nav,
             depth: LinearConfig::new(hidden, merge * merge).init(device),
             bev: LinearConfig::new(hidden, bev_cells).init(device),
+            goal: goal.then(|| LinearConfig::new(hidden, 3).init(device)),
         }
     }
 
-    /// `L_depth`, and the bird's-eye logits `[A, cells]` of the labelled rows with `L_bev`.
-    pub fn frame_losses(&self, batch: &FrameBatch) -> Result<(Tensor<1>, Option<(Tensor<1>, Tensor<2>)>)> {
+    /// `L_depth`; `L_bev` over the rows with an occupancy label; with a goal head, `L_goal`, the
+    /// mean squared error of the goal features over the rows that state a goal.
+    pub fn frame_losses(&self, batch: &FrameBatch) -> Result<FrameLosses> {
         let states = self.nav.frame_rows(&batch.rows)?;
         let [b, s, hidden] = states.hidden.dims();
         let flat = states.hidden.reshape([b * s, hidden]);
@@ -101,11 +124,19 @@ impl WorldModel {
             .flat_map(|(r, frames)| frames.iter().flatten().map(move |&c| (r * s + c) as i64))
             .collect();
         let depth = (self.depth.forward(select(visual)) - batch.depth.clone()).powi_scalar(2).mean();
+        let last = |rows: &[usize]| select(rows.iter().map(|&r| (r * s + s - 1) as i64).collect());
         let bev = batch.bev.as_ref().map(|(targets, rows)| {
-            let logits = self.bev.forward(select(rows.iter().map(|&r| (r * s + s - 1) as i64).collect()));
+            let logits = self.bev.forward(last(rows));
             (bce_with_logits(logits.clone(), targets.clone()), logits)
         });
-        Ok((depth, bev))
+        let goal = match (&self.goal, &batch.goal) {
+            (Some(head), Some((targets, rows))) => {
+                let predicted = head.forward(last(rows));
+                Some(((predicted.clone() - targets.clone()).powi_scalar(2).mean(), predicted))
+            }
+            _ => None,
+        };
+        Ok(FrameLosses { depth, bev, goal })
     }
 }
 
@@ -136,6 +167,12 @@ pub struct WorldReport {
     /// argmax), where the split has two VLN episodes or more.
     pub val_grounding: Option<f64>,
     pub val_grounding_accuracy: Option<f64>,
+    /// With a goal head: `L_goal` and that of the features' mean over the same rows, which a
+    /// model that does not read the prompt's goal cannot beat.
+    #[serde(default)]
+    pub val_goal: Option<f64>,
+    #[serde(default)]
+    pub val_goal_constant: Option<f64>,
 }
 
 /// What a run trains and validates on.
@@ -182,13 +219,17 @@ impl Trainee for WorldStep<'_> {
         let qa_rows = self.corpus.draw_qa(wc.qa_batch_size, &mut rng);
         let pairs = self.rows.draw_grounding(wc.grounding_batch_size, &mut rng);
         let batch = inputs.frames(&model.nav, &frame_rows, wc.bev_pool, device)?;
-        let (depth, bev) = model.frame_losses(&batch)?;
+        let FrameLosses { depth, bev, goal } = model.frame_losses(&batch)?;
         let l = &wc.loss;
         let mut terms = vec![("depth", depth.clone())];
         let mut total_loss = depth.mul_scalar(l.depth);
         if let Some((bev, _)) = bev {
             total_loss = total_loss + bev.clone().mul_scalar(l.bev);
             terms.push(("bev", bev));
+        }
+        if let Some((goal, _)) = goal {
+            total_loss = total_loss + goal.clone().mul_scalar(l.goal);
+            terms.push(("goal", goal));
         }
         if !qa_rows.is_empty() {
             let qa = qa_loss(&model.nav.qa_forward(&inputs.qa(&model.nav, &qa_rows, device)?)?);
@@ -214,7 +255,7 @@ impl Trainee for WorldStep<'_> {
         }
         let mut grads = GradientsParams::from_grads(total_loss.backward(), &model);
         let grad_norm = clip_global_norm(&model, &mut grads, wc.optim.grad_clip);
-        let (backbone, heads) = split_off(&[&model.depth, &model.bev], grads);
+        let (backbone, heads) = split_off(&[&model.depth, &model.bev, &model.goal], grads);
         let model = self.optimizer.step(lr, model, backbone);
         self.model = Some(self.optimizer.step(lr * (wc.head_lr / wc.optim.lr), model, heads));
         let rows = (frame_rows.len() + qa_rows.len() + pairs.len()) as u64;
@@ -267,7 +308,7 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
     let inference = args.backend.device()?;
     let device = inference.clone().autodiff();
     device.seed(config.seed);
-    let mut model = WorldModel::new(&config.span_nav, &vlm, cells, &device).materialize();
+    let mut model = WorldModel::new(&config.span_nav, &vlm, cells, wc.loss.goal > 0.0, &device).materialize();
     let mut optimizer: ModuleOptimizer = FusedAdamW::init(wc.optim.weight_decay as f32);
     let start = resume_step(setup.resume_from.as_deref(), config.seed)?;
     if let Some(checkpoint) = &setup.resume_from {
@@ -340,12 +381,14 @@ pub fn run(args: &WorldArgs) -> Result<WorldReport> {
         val_qa: v.val_qa,
         val_grounding: v.val_grounding,
         val_grounding_accuracy: v.val_grounding_accuracy,
+        val_goal: v.val_goal,
+        val_goal_constant: v.val_goal_constant,
     };
     let mut record = serde_json::to_value(&report)?;
     record["kind"] = json!("val");
     record["step"] = json!(report.steps);
     metrics.append(&record)?;
-    setup.run.finish(&report, &["loss", "depth", "bev", "qa", "grounding"])?;
+    setup.run.finish(&report, &["loss", "depth", "bev", "qa", "grounding", "goal"])?;
     Ok(report)
 }
 
@@ -410,6 +453,8 @@ struct Validation {
     val_qa: Option<f64>,
     val_grounding: Option<f64>,
     val_grounding_accuracy: Option<f64>,
+    val_goal: Option<f64>,
+    val_goal_constant: Option<f64>,
 }
 
 /// Validation on `val_rows` rows of each kind, drawn from a stream of its own (the same at the
@@ -426,14 +471,20 @@ fn validate(
     let host = |t: Tensor<1>| f64::from(t.into_scalar::<f32>());
     let (mut depth, mut bev, mut batches, mut bev_batches) = (0.0, 0.0, 0usize, 0usize);
     let (mut depth_targets, mut bev_targets) = (Vec::new(), Vec::new());
+    let (mut goal, mut goal_batches, mut goal_targets) = (0.0, 0usize, Vec::new());
     let (mut intersection, mut union) = (0u64, 0u64);
     let mut done = 0;
     while done < wc.val_rows {
         let n = wc.batch_size.min(wc.val_rows - done);
         let drawn = rows.draw_frames(n, &mut rng);
         let batch = inputs.frames(&model.nav, &drawn, wc.bev_pool, device)?;
-        let (d, b) = model.frame_losses(&batch)?;
+        let FrameLosses { depth: d, bev: b, goal: g } = model.frame_losses(&batch)?;
         depth += host(d);
+        if let (Some((loss, _)), Some((targets, _))) = (g, &batch.goal) {
+            goal += host(loss);
+            goal_batches += 1;
+            goal_targets.extend(host_vec(targets.clone())?.chunks_exact(3).map(<[f32]>::to_vec));
+        }
         let values = host_vec(batch.depth.clone())?;
         let per_row = values.len() / n;
         depth_targets.extend(values.chunks_exact(per_row).map(<[f32]>::to_vec));
@@ -488,5 +539,7 @@ fn validate(
         val_qa: qa,
         val_grounding: grounding.map(|g| g.0),
         val_grounding_accuracy: grounding.map(|g| g.1),
+        val_goal: (goal_batches > 0).then(|| goal / goal_batches as f64),
+        val_goal_constant: (goal_batches > 0).then(|| constant_mse(&goal_targets)),
     })
 }
