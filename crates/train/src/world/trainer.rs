@@ -5,9 +5,8 @@
 //! a linear head, the binary cross-entropy of the bird's-eye occupancy predicted from the row's
 //! last state by another, the mean squared error of the prompt's goal read from the same state by
 //! a third (when `w_goal > 0`), and the cross entropy of the QA and grounding answers through the
-//! LM head. AdamW
-//! with warmup + cosine (`head_lr` for the dense heads), global-norm clipping, checkpoints with an
-//! exact `--resume`, a stop on a non-finite loss.
+//! LM head. AdamW with warmup + cosine (`head_lr` for the dense heads), global-norm clipping,
+//! checkpoints with an exact `--resume`, a stop on a non-finite loss.
 //!
 //! The run directory holds the contract (`config.toml`, `metrics.jsonl`, `checkpoints/`,
 //! `report.json`, written last) and the pretrained VLM in HF layout: `config.json`,
