@@ -23,9 +23,9 @@ has its shapes): its vision tower (`model.visual`), text model (`model.language_
   `[zero][text embeddings][visual tokens + view and time embeddings][spatial queries][action
   query][spatial inputs]`. Teacher forcing (stage 1): `z_in = Enc(O_GT)` with gradient, one pass.
   Student forcing (stage 2): the prefix (through the spatial queries) runs on a KV cache, then
-  `[spatial input = O2H(z_out)][action query]` continue on it. Both stages encode
-  `z_target = Enc(O_GT)` without grad. The QA path: `[question][frame][suffix][answer]`, the
-  answer tokens' logits through the LM head.
+  `[spatial input = O2H(z_out)][action query]` continue on it. `L_latent`'s target
+  `z_target = Enc(O_GT)` is stage 1's `z_in` detached (one encoder pass); stage 2 has none. The
+  QA path: `[question][frame][suffix][answer]`, the answer tokens' logits through the LM head.
 - crates/model/src/span_nav/projector.rs: O2H and H2O (one cross-attention each, `parts` per
   token), the action head (linear layers with GELU between), learned vectors (normal, sigma 0.02).
 - crates/model/src/span_nav/history.rs: `pool_matrix`, the p x p average pooling of a history
@@ -327,11 +327,11 @@ class SpanNav(nn.Module):
         s = index.shape[1]
         query = s - 2 * self.n - 1  # the first spatial query's column: the tail is [N][N][1]
         occupancy = nav["occupancy"]
-        with torch.no_grad():
-            z_target = self.occ.encode(occupancy)
+        z_target = None  # L_latent's target, stage 1 only: the input's encoding, detached
         to_rows = lambda h: h.reshape(b * self.n, -1)
         if teacher:
             z_in = self.occ.encode(occupancy)
+            z_target = z_in.detach()
             table = torch.cat([table, to_rows(self.o2h(z_in))])
             h = self.run(table, index, mask, deepstack, list(range(s)))
             z_out = self.h2o(h[:, query:query + self.n])
