@@ -76,6 +76,9 @@ fn the_small_config_is_the_tiny_model_with_longer_schedules_and_larger_batches()
     assert!(small.stage2.stop_goal_redraw > 0.0 && tiny.stage2.stop_goal_redraw == 0.0);
     small.stage2.stop_goal_redraw = 0.0;
     let (w, t) = (&mut small.vlm_pretrain, &tiny.vlm_pretrain);
+    // The goal term of world pretraining, measured on the small world too.
+    assert!(w.loss.goal > 0.0 && t.loss.goal == 0.0);
+    w.loss.goal = 0.0;
     assert!(w.steps > t.steps);
     (w.steps, w.batch_size, w.qa_batch_size, w.grounding_batch_size, w.checkpoint_every) =
         (t.steps, t.batch_size, t.qa_batch_size, t.grounding_batch_size, t.checkpoint_every);
