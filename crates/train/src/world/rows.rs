@@ -1,9 +1,10 @@
 //! World pretraining's rows and how they are drawn. A **frame row** is a training step's
 //! current frames (every camera, full resolution) in the navigation prompt, labelled with each
 //! vision patch's log-depth (`targets::patch_log_depth`), the bird's-eye occupancy of the
-//! step's crop (`targets::bev_cells`) and the goal its prompt states (`targets::goal_features`). A **grounding row** shows a VLN instruction beside
-//! `grounding_frames` frames of a walk, its own or another VLN episode's (even odds), and is
-//! answered `yes` or `no` through the LM head. QA rows are the dataset's.
+//! step's crop (`targets::bev_cells`) and the goal its prompt states (`targets::goal_features`).
+//! A **grounding row** shows a VLN instruction beside `grounding_frames` frames of a walk, its
+//! own or another VLN episode's (even odds), and is answered `yes` or `no` through the LM head.
+//! QA rows are the dataset's.
 //!
 //! Like the stages' mixer (`span::samples`), the rows of step `s` are a pure function of
 //! `(seed, s)`, so `--resume` reproduces the uninterrupted run.

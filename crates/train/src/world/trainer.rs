@@ -80,8 +80,8 @@ pub struct FrameLosses {
     pub depth: Tensor<1>,
     /// `L_bev` and the logits `[A, cells]` of the labelled rows.
     pub bev: Option<(Tensor<1>, Tensor<2>)>,
-    /// `L_goal` and the predicted features `[G, 3]` of the rows that state a goal.
-    pub goal: Option<(Tensor<1>, Tensor<2>)>,
+    /// `L_goal` over the rows that state a goal.
+    pub goal: Option<Tensor<1>>,
 }
 
 impl WorldModel {
@@ -130,8 +130,7 @@ impl WorldModel {
         });
         let goal = match (&self.goal, &batch.goal) {
             (Some(head), Some((targets, rows))) => {
-                let predicted = head.forward(last(rows));
-                Some(((predicted.clone() - targets.clone()).powi_scalar(2).mean(), predicted))
+                Some((head.forward(last(rows)) - targets.clone()).powi_scalar(2).mean())
             }
             _ => None,
         };
@@ -226,7 +225,7 @@ impl Trainee for WorldStep<'_> {
             total_loss = total_loss + bev.clone().mul_scalar(l.bev);
             terms.push(("bev", bev));
         }
-        if let Some((goal, _)) = goal {
+        if let Some(goal) = goal {
             total_loss = total_loss + goal.clone().mul_scalar(l.goal);
             terms.push(("goal", goal));
         }
@@ -479,7 +478,7 @@ fn validate(
         let batch = inputs.frames(&model.nav, &drawn, wc.bev_pool, device)?;
         let FrameLosses { depth: d, bev: b, goal: g } = model.frame_losses(&batch)?;
         depth += host(d);
-        if let (Some((loss, _)), Some((targets, _))) = (g, &batch.goal) {
+        if let (Some(loss), Some((targets, _))) = (g, &batch.goal) {
             goal += host(loss);
             goal_batches += 1;
             goal_targets.extend(host_vec(targets.clone())?.chunks_exact(3).map(<[f32]>::to_vec));
