@@ -68,17 +68,14 @@ fn the_small_config_is_the_tiny_model_with_longer_schedules_and_larger_batches()
     assert_eq!(small.vlm.weights.as_deref(), Some(Path::new("runs/small/vlm")));
     assert_eq!(tiny.vlm.weights.as_deref(), Some(Path::new("runs/vlm")));
     small.vlm.weights = tiny.vlm.weights.clone();
-    // The stop output, measured on the small world (docs/evaluation.md); the demo keeps the plan's
-    // length as its stop.
-    assert!(small.span_nav.action_head.stop && !tiny.span_nav.action_head.stop);
-    small.span_nav.action_head.stop = false;
-    // The stop-goal redraw in stage 2, measured on the small world as well.
-    assert!(small.stage2.stop_goal_redraw > 0.0 && tiny.stage2.stop_goal_redraw == 0.0);
-    small.stage2.stop_goal_redraw = 0.0;
+    // The three departures measured on the small world (docs/evaluation.md), which the demo
+    // sets too: the stop output, the stop-goal redraw in stage 2, the goal term.
+    for config in [&small, &tiny] {
+        assert!(config.span_nav.action_head.stop);
+        assert!(config.stage1.stop_goal_redraw == 0.0 && config.stage2.stop_goal_redraw > 0.0);
+        assert!(config.vlm_pretrain.loss.goal > 0.0);
+    }
     let (w, t) = (&mut small.vlm_pretrain, &tiny.vlm_pretrain);
-    // The goal term of world pretraining, measured on the small world too.
-    assert!(w.loss.goal > 0.0 && t.loss.goal == 0.0);
-    w.loss.goal = 0.0;
     assert!(w.steps > t.steps);
     (w.steps, w.batch_size, w.qa_batch_size, w.grounding_batch_size, w.checkpoint_every) =
         (t.steps, t.batch_size, t.qa_batch_size, t.grounding_batch_size, t.checkpoint_every);
