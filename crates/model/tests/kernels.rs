@@ -1,12 +1,15 @@
 //! The fused operations on flex, with autodiff, against the same functions composed of burn's
 //! operations: attention (`model::attention`; outputs and the gradients of `q`, `k` and `v`,
-//! with and without a mask broadcast over batch and heads), the tanh GELU (`model::gelu`) and
-//! LayerNorm and RMSNorm (`model::norm`).
+//! with and without a mask broadcast over batch and heads), the tanh and exact GELU (`model::gelu`),
+//! LayerNorm and RMSNorm (`model::norm`), the rotary embedding (`model::rotary`) and the gated
+//! activation (`model::swiglu`).
 
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use model::attention::attention;
-use model::gelu::gelu_tanh;
+use model::gelu::{gelu, gelu_tanh};
+use model::rotary::{apply_rotary, rotate_half};
+use model::swiglu::swiglu;
 
 fn composed(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, bias: Option<Tensor<4>>, scale: f64) -> Tensor<4> {
     let scores = q.matmul(k.swap_dims(2, 3)).mul_scalar(scale);
@@ -73,7 +76,53 @@ fn a_query_that_may_see_nothing_gets_zero_from_the_kernel() {
 }
 
 #[test]
-fn the_fused_tanh_gelu_and_its_gradient_equal_burns() {
+fn the_fused_rotary_embedding_and_its_gradient_equal_the_composed_ones() {
+    let device = Device::flex().autodiff();
+    let normal = |shape: [usize; 4]| Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+    // The text model's layout: `x [B, H, S, d]` made by swapping dimensions (not contiguous),
+    // `cos` and `sin` `[B, 1, S, d]`; and the vision tower's, `[N, H, d]` against `[N, 1, d]`
+    // (as `[1, N, H, d]` here).
+    for (x_shape, c_shape, swapped) in
+        [([2, 5, 3, 8], [2, 1, 3, 8], true), ([1, 9, 2, 4], [1, 9, 1, 4], false)]
+    {
+        let [b, h, s, d] = x_shape;
+        let leaf = normal(if swapped { [b, s, h, d] } else { x_shape }).require_grad();
+        // Made again for each run: a backward pass consumes the graph of the swap.
+        let x = || if swapped { leaf.clone().swap_dims(1, 2) } else { leaf.clone() };
+        let (cos, sin) = (normal(c_shape), normal(c_shape));
+        let weights = normal(x_shape);
+        let composed = |x: Tensor<4>, cos: Tensor<4>, sin: Tensor<4>| x.clone() * cos + rotate_half(x) * sin;
+        let run = |f: &dyn Fn(Tensor<4>, Tensor<4>, Tensor<4>) -> Tensor<4>| {
+            let y = f(x(), cos.clone(), sin.clone());
+            let grads = (y.clone() * weights.clone()).sum().backward();
+            (host(y), host(leaf.grad(&grads).unwrap()))
+        };
+        let (fused, reference) = (run(&apply_rotary), run(&composed));
+        assert_close("rotary", fused.0, reference.0);
+        assert_close("rotary'", fused.1, reference.1);
+    }
+}
+
+#[test]
+fn the_fused_swiglu_and_its_gradients_equal_the_composed_ones() {
+    let device = Device::flex().autodiff();
+    let leaf = || Tensor::<3>::random([2, 5, 24], Distribution::Normal(0.0, 3.0), &device).require_grad();
+    let (gate, up) = (leaf(), leaf());
+    let weights = Tensor::<3>::random([2, 5, 24], Distribution::Normal(0.0, 1.0), &device);
+    let composed = |g: Tensor<3>, u: Tensor<3>| burn::tensor::activation::silu(g) * u;
+    let run = |f: &dyn Fn(Tensor<3>, Tensor<3>) -> Tensor<3>| {
+        let y = f(gate.clone(), up.clone());
+        let grads = (y.clone() * weights.clone()).sum().backward();
+        (host(y), host(gate.grad(&grads).unwrap()), host(up.grad(&grads).unwrap()))
+    };
+    let (fused, reference) = (run(&swiglu), run(&composed));
+    assert_close("swiglu", fused.0, reference.0);
+    assert_close("d gate", fused.1, reference.1);
+    assert_close("d up", fused.2, reference.2);
+}
+
+#[test]
+fn the_fused_gelus_and_their_gradients_equal_burns() {
     let device = Device::flex().autodiff();
     let x = Tensor::<2>::random([7, 33], Distribution::Normal(0.0, 3.0), &device).require_grad();
     let weights = Tensor::<2>::random([7, 33], Distribution::Normal(0.0, 1.0), &device);
@@ -85,6 +134,9 @@ fn the_fused_tanh_gelu_and_its_gradient_equal_burns() {
     let (fused, reference) = (run(gelu_tanh), run(burn::tensor::activation::gelu_approximate));
     assert_close("gelu", fused.0, reference.0);
     assert_close("gelu'", fused.1, reference.1);
+    let (fused, reference) = (run(gelu), run(burn::tensor::activation::gelu));
+    assert_close("exact gelu", fused.0, reference.0);
+    assert_close("exact gelu'", fused.1, reference.1);
 }
 
 #[test]

@@ -64,18 +64,8 @@ pub fn linear(d_in: usize, d_out: usize, bias: bool, device: &Device) -> Linear 
     LinearConfig::new(d_in, d_out).with_bias(bias).init(device)
 }
 
-/// `cat(−x[…, d/2:], x[…, :d/2])`.
-pub fn rotate_half<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    let d = x.dims()[D - 1];
-    let first = x.clone().narrow(D - 1, 0, d / 2);
-    let second = x.narrow(D - 1, d / 2, d - d / 2);
-    Tensor::cat(vec![second.neg(), first], D - 1)
-}
-
-/// `x · cos + rotate_half(x) · sin` (cos and sin broadcast to `x`).
-pub fn apply_rotary<const D: usize>(x: Tensor<D>, cos: Tensor<D>, sin: Tensor<D>) -> Tensor<D> {
-    x.clone() * cos + rotate_half(x) * sin
-}
+/// Rotary position embedding (`crate::rotary`: one fused kernel on the CPU backends).
+pub use crate::rotary::{apply_rotary, rotate_half};
 
 /// Softmax attention (`crate::attention`: one fused kernel on the CPU backends).
 pub use crate::attention::attention;

@@ -5,11 +5,11 @@
 
 use burn::nn::{Embedding, EmbeddingConfig, Initializer, Linear};
 use burn::prelude::*;
-use burn::tensor::activation::silu;
 
 use super::config::TextConfig;
 use super::layers::{RmsNorm, apply_rotary, attention, linear, repeat_kv};
 use super::rope::text_cos_sin;
+use crate::swiglu::swiglu;
 
 #[derive(Module, Debug)]
 pub struct TextAttention {
@@ -171,7 +171,7 @@ impl TextModel {
             x = x + attn;
             let h = layer.post_attention_layernorm.forward(x.clone());
             let m = &layer.mlp;
-            x = x + m.down_proj.forward(silu(m.gate_proj.forward(h.clone())) * m.up_proj.forward(h));
+            x = x + m.down_proj.forward(swiglu(m.gate_proj.forward(h.clone()), m.up_proj.forward(h)));
             if let Some(ds) = deepstack
                 && let Some(embeds) = ds.embeds.get(i)
             {

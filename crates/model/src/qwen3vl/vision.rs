@@ -7,9 +7,8 @@
 
 use burn::nn::{Embedding, EmbeddingConfig, Linear};
 use burn::prelude::*;
-use burn::tensor::activation::gelu;
 
-use crate::gelu::gelu_tanh;
+use crate::gelu::{gelu, gelu_tanh};
 
 use super::config::{Qwen3VlConfig, VisionConfig};
 use super::error::InputError;

@@ -19,8 +19,8 @@ use burn::module::Param;
 use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use burn::tensor::activation::gelu;
 
+use crate::gelu::gelu;
 use crate::qwen3vl::layers::{LayerNorm, attention, linear};
 
 /// Learned vectors `[rows, width]`, normal with σ = 0.02.
