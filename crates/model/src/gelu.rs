@@ -20,7 +20,7 @@ use burn::backend::{Autodiff, AutodiffBackend, Dispatch, TensorMetadata};
 use burn::prelude::*;
 use multiversion::multiversion;
 use occ_vqvae::cpu_kernels::{SliceBackend, on_kernel_backend};
-use occ_vqvae::vector_math::exp;
+use occ_vqvae::vector_math::{exp, sigmoid};
 use rayon::prelude::*;
 
 pub use extension::GeluKernel;
@@ -46,7 +46,7 @@ const CUBIC: f32 = 0.044_715;
 /// `tanh u` nears −1.
 #[inline(always)]
 fn half_one_plus_tanh(x: f32) -> f32 {
-    1.0 / (1.0 + exp(-2.0 * SQRT_2_OVER_PI * (x + CUBIC * x * x * x)))
+    sigmoid(2.0 * SQRT_2_OVER_PI * (x + CUBIC * x * x * x))
 }
 
 const FRAC_1_SQRT_2: f32 = std::f32::consts::FRAC_1_SQRT_2;

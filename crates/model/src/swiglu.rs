@@ -16,7 +16,7 @@ use burn::prelude::*;
 use burn::tensor::activation::silu;
 use multiversion::multiversion;
 use occ_vqvae::cpu_kernels::{SliceBackend, on_kernel_backend};
-use occ_vqvae::vector_math::exp;
+use occ_vqvae::vector_math::sigmoid;
 use rayon::prelude::*;
 
 pub use extension::SwigluKernel;
@@ -36,17 +36,11 @@ mod extension {
 /// Values per parallel task: below this one thread does it all.
 const CHUNK: usize = 16 * 1024;
 
-/// `σ(g)`.
-#[inline(always)]
-fn logistic(g: f32) -> f32 {
-    1.0 / (1.0 + exp(-g))
-}
-
 /// One chunk of the forward.
 #[multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 fn forward_chunk(gate: &[f32], up: &[f32], out: &mut [f32]) {
     for ((o, &g), &u) in out.iter_mut().zip(gate).zip(up) {
-        *o = g * logistic(g) * u;
+        *o = g * sigmoid(g) * u;
     }
 }
 
@@ -54,7 +48,7 @@ fn forward_chunk(gate: &[f32], up: &[f32], out: &mut [f32]) {
 #[multiversion(targets("x86_64+avx512f+avx512bw+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 fn backward_chunk(gate: &[f32], up: &[f32], dy: &[f32], d_gate: &mut [f32], d_up: &mut [f32]) {
     for i in 0..dy.len() {
-        let (g, s) = (gate[i], logistic(gate[i]));
+        let (g, s) = (gate[i], sigmoid(gate[i]));
         d_gate[i] = dy[i] * up[i] * s * (1.0 + g * (1.0 - s));
         d_up[i] = dy[i] * g * s;
     }
